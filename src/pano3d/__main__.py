@@ -1,0 +1,3 @@
+from pano3d.cli.main import main
+
+raise SystemExit(main())
