@@ -1,17 +1,107 @@
-"""`pano3d predict` (not yet available)."""
+"""`pano3d predict INPUT... -o OUT`: reconstruct and segment photos, a folder or a video."""
 
 from __future__ import annotations
 
 import argparse
+import sys
+import time
+from pathlib import Path
 
 from pano3d.errors import UserError
 
-HELP = "predict (not yet available in this version)"
+HELP = "reconstruct and segment images, a folder or a video into OUT/ (point cloud, labels, viewer)"
+DEFAULT_MODEL = "pano3d-synth-small"
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--model", default=DEFAULT_MODEL, help=f"model folder or name (default {DEFAULT_MODEL})"
+    )
+    parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
+    parser.add_argument(
+        "--dtype", choices=("auto", "fp32", "bf16"), default="auto", help="autocast precision (default auto)"
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rest", nargs=argparse.REMAINDER)
+    parser.add_argument("inputs", nargs="+", help="image files, folders of images, or videos")
+    parser.add_argument("-o", "--output", required=True, help="output folder (replaced atomically)")
+    add_model_arguments(parser)
+    parser.add_argument("--classes", help="scannet20 | scannet200 | scannetpp | synth | FILE.txt")
+    parser.add_argument("--keyframes", type=int, default=20, help="memory keyframes (online backbone)")
+    parser.add_argument("--render-chunk", type=int, default=8, help="frames rendered per call")
+    parser.add_argument("--resolution", type=int, help="online backbone input size (224, 512, ...)")
+    parser.add_argument("--max-pixels", type=int, default=255_000, help="all-to-all pixel budget per frame")
+    parser.add_argument("--max-frames", type=int, help="use at most this many frames")
+    parser.add_argument("--every", type=int, default=1, help="keep every k-th image / video frame")
+    parser.add_argument("--fps", type=float, help="resample videos to this many frames per second")
+    parser.add_argument("--min-confidence", type=float, help="drop points below this confidence in exports")
+    parser.add_argument("--object-threshold", type=float, help="minimum class score of an instance")
+    parser.add_argument("--mask-threshold", type=float, help="mask probability threshold")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def build_options(args: argparse.Namespace):
+    from dataclasses import replace
+
+    from pano3d.inference.postprocess import PostprocessConfig
+    from pano3d.inference.predictor import PredictOptions
+
+    post = PostprocessConfig()
+    overrides = {
+        "min_confidence": args.min_confidence,
+        "object_threshold": args.object_threshold,
+        "mask_threshold": args.mask_threshold,
+    }
+    post = replace(post, **{k: v for k, v in overrides.items() if v is not None})
+    return PredictOptions(
+        keyframes=args.keyframes,
+        render_chunk=args.render_chunk,
+        resolution=args.resolution,
+        max_pixels=args.max_pixels,
+        device=args.device,
+        precision=args.dtype,
+        classes=args.classes,
+        progress=not args.quiet,
+        postprocess=post,
+    )
+
+
+def load_model(name: str, device: str):
+    from pano3d.model import Pano3D
+
+    try:
+        import torch
+
+        torch.device(device)
+    except RuntimeError as exc:
+        raise UserError(f"--device {device!r} is not a valid torch device: {exc}") from None
+    return Pano3D.from_pretrained(name, device=device)
+
+
+def print_summary(prediction, out: Path, seconds: float) -> None:
+    things = sum(1 for s in prediction.segments if s.is_thing)
+    rows = [
+        ("frames", f"{prediction.num_frames} at {prediction.images.shape[2]}x{prediction.images.shape[1]}"),
+        ("points", f"{int((prediction.confidence >= 0).sum()):,}"),
+        ("segments", f"{len(prediction.segments)} ({things} instances)"),
+        ("time", f"{seconds:.1f} s"),
+        ("output", str(out)),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for key, value in rows:
+        sys.stdout.write(f"{key:<{width}}  {value}\n")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise UserError("'pano3d predict' is not yet available in this version")
+    from pano3d.inference.inputs import collect_inputs
+    from pano3d.inference.predictor import Predictor
+
+    start = time.perf_counter()
+    options = build_options(args)
+    frames = collect_inputs(args.inputs, every=args.every, fps=args.fps, max_frames=args.max_frames)
+    model = load_model(args.model, args.device)
+    prediction = Predictor(model, options).predict(frames)
+    out = prediction.save(args.output)
+    print_summary(prediction, Path(out), time.perf_counter() - start)
+    return 0

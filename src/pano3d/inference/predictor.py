@@ -1,0 +1,206 @@
+"""The predict pipeline: frames -> Pano3D model -> `Prediction` (paper Sec. 4.1, Inference).
+
+Online backbone: up to `keyframes` frames chosen by linspace fill the geometric memory and refine
+the object queries (update phase); then every frame is rendered against that memory in chunks of
+`render_chunk` frames, each chunk starting from the keyframe query state, so query k is the same
+instance in every frame. The class of each query is read from the keyframe (update) pass: it is
+known before any frame is rendered, the same for every chunk, and so lets chunks be processed
+independently. All-to-all backbone: all frames in one forward pass.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pano3d.errors import UserError
+from pano3d.geometry.cameras import camera_poses_from_pointmaps, estimate_focal, intrinsics_from_focal
+from pano3d.inference.inputs import InputFrames
+from pano3d.inference.postprocess import ModelOutputs, PostprocessConfig, build_prediction
+from pano3d.inference.prediction import Prediction
+from pano3d.inference.resize import all_to_all_target_size, online_target_size, prepare_frames
+
+Precision = Literal["auto", "fp32", "bf16"]
+
+
+@dataclass
+class PredictOptions:
+    """keyframes: memory frames of the online backbone (linspace; paper: up to 20).
+    render_chunk: frames rendered per call (bounds activation memory, not the result).
+    resolution: online backbone input side (224, 512 family, or any multiple of the patch size);
+      None = the resolution the model was trained at.
+    max_pixels: all-to-all pixel budget per frame (Pi3's loader uses 255,000).
+    max_tokens_all_to_all: refuse all-to-all requests above this many tokens (global attention).
+    precision: "auto" = bf16 autocast where the device supports it, else fp32.
+    classes: a class set name or file replacing the model's classes (open vocabulary), or None.
+    """
+
+    keyframes: int = 20
+    render_chunk: int = 8
+    resolution: int | None = None
+    max_pixels: int = 255_000
+    max_tokens_all_to_all: int = 200_000
+    device: str = "cpu"
+    precision: Precision = "auto"
+    classes: str | None = None
+    progress: bool = True
+    postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
+
+    def validate(self) -> None:
+        if self.keyframes < 1:
+            raise UserError(f"--keyframes must be >= 1, got {self.keyframes}")
+        if self.render_chunk < 1:
+            raise UserError(f"--render-chunk must be >= 1, got {self.render_chunk}")
+
+
+def linspace_keyframes(num_frames: int, count: int) -> list[int]:
+    """`count` frame indices spread uniformly over [0, num_frames - 1], first and last included."""
+    count = min(count, num_frames)
+    return sorted({int(i) for i in np.linspace(0, num_frames - 1, count).round()})
+
+
+def _precision_context(precision: Precision, device: torch.device):
+    from pano3d.train.autocast import resolve_precision
+
+    return resolve_precision(precision, device)
+
+
+def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor, conf: torch.Tensor):
+    """Intrinsics (N, 3, 3) from a Weiszfeld focal per frame and c2w poses (N, 4, 4) by Procrustes."""
+    height, width = local_points.shape[1:3]
+    focal = estimate_focal(local_points.float())
+    intrinsics = intrinsics_from_focal(focal, height, width)
+    poses = camera_poses_from_pointmaps(local_points.float(), points.float(), conf.float())
+    return intrinsics, poses
+
+
+class Predictor:
+    """Runs a `Pano3D` model on decoded frames and post-processes the result into a `Prediction`."""
+
+    def __init__(self, model, options: PredictOptions | None = None) -> None:
+        self.model = model.eval()
+        self.options = options or PredictOptions()
+        self.options.validate()
+        self.device = torch.device(self.options.device)
+        self.model.to(self.device)
+        self.class_names = list(model.class_names)
+        self.is_thing = np.asarray(model.thing_classes, bool)
+        if self.options.classes:
+            self._swap_classes(self.options.classes)
+
+    # ------------------------------------------------------------------ classes
+    def _swap_classes(self, spec: str) -> None:
+        from pano3d.classes import load_class_set
+        from pano3d.text.cache import embed_texts
+
+        class_set = load_class_set(spec)
+        encoder = self.model.config.head.text_encoder
+        if not encoder:
+            raise UserError("this model does not record its text encoder, so its classes cannot be swapped")
+        embeddings = embed_texts(list(class_set.names), encoder, self.model.config.head.text_template)
+        self.model.set_class_embeddings(embeddings, list(class_set.names), thing_classes=class_set.thing_mask)
+        self.class_names = list(class_set.names)
+        self.is_thing = np.asarray(class_set.thing_mask, bool)
+
+    # ------------------------------------------------------------------ sizes
+    def target_size(self, height: int, width: int) -> tuple[int, int]:
+        config = self.model.config
+        if config.backbone == "online":
+            resolution = self.options.resolution or self.model.default_resolution
+            return online_target_size(height, width, resolution, self.model.patch_size)
+        return all_to_all_target_size(height, width, self.options.max_pixels, self.model.patch_size)
+
+    # ------------------------------------------------------------------ running
+    def predict(self, frames: InputFrames | list[np.ndarray] | np.ndarray, names: list[str] | None = None):
+        """frames: decoded input (any sizes) -> `Prediction` at the backbone's working resolution."""
+        if isinstance(frames, InputFrames):
+            images, names, notes = frames.images, frames.names, list(frames.notes)
+        else:
+            images, notes = list(frames), []
+            names = names or [f"{i:06d}" for i in range(len(images))]
+        if not images:
+            raise UserError("no frames to predict on")
+        size = self.target_size(*images[0].shape[:2])
+        resized, _, resize_notes = prepare_frames(images, size)
+        notes += resize_notes
+        if len(resized) == 1:
+            notes.append("single view: the reconstruction is monocular (one pointmap, identity pose)")
+        tensor = torch.from_numpy(resized).permute(0, 3, 1, 2).float().div_(255.0)[None]
+        precision = _precision_context(self.options.precision, self.device)
+        notes.append(f"precision {precision.name} on {self.device}")
+        with torch.inference_mode(), precision.autocast():
+            if self.model.config.backbone == "online":
+                outputs = self._run_online(tensor, notes)
+            else:
+                outputs = self._run_all_to_all(tensor, notes)
+        return build_prediction(
+            outputs, resized, list(names), self.class_names, self.is_thing, self.options.postprocess, notes
+        )
+
+    def _run_online(self, images: torch.Tensor, notes: list[str]) -> ModelOutputs:
+        num_frames = images.shape[1]
+        keyframes = linspace_keyframes(num_frames, self.options.keyframes)
+        notes.append(f"online backbone: {len(keyframes)} keyframes (linspace) of {num_frames} frames")
+        memory, update = self.model.update(images[:, keyframes].to(self.device))
+        queries = update.segmentation.queries
+        class_logits = update.segmentation.class_logits[0].float()
+        query_embeddings = update.segmentation.query_embeddings
+        geometry_parts, mask_parts = [], []
+        chunks = range(0, num_frames, self.options.render_chunk)
+        for start in tqdm(chunks, desc="render", unit="chunk", disable=not self.options.progress):
+            chunk = images[:, start : start + self.options.render_chunk].to(self.device)
+            out = self.model.render(chunk, memory, queries)
+            g = out.geometry
+            geometry_parts.append((g.points[0].float(), g.local_points[0].float(), g.conf[0].float()))
+            mask_parts.append(out.segmentation.mask_logits[0].to(torch.float16).cpu())
+        points = torch.cat([p for p, _, _ in geometry_parts])
+        local_points = torch.cat([lp for _, lp, _ in geometry_parts])
+        conf = torch.cat([c for _, _, c in geometry_parts])
+        intrinsics, poses = cameras_from_geometry(local_points, points, conf)
+        return ModelOutputs(
+            points=points.cpu(),
+            conf=conf.cpu(),
+            camera_poses=poses.cpu(),
+            intrinsics=intrinsics.cpu(),
+            class_logits=class_logits.cpu(),
+            mask_logits=torch.cat(mask_parts, dim=1),
+            query_embeddings=None if query_embeddings is None else query_embeddings[0].float().cpu(),
+            logit_scale=self.model.logit_scale,
+        )
+
+    def _run_all_to_all(self, images: torch.Tensor, notes: list[str]) -> ModelOutputs:
+        num_frames, height, width = images.shape[1], images.shape[3], images.shape[4]
+        patch = self.model.patch_size
+        tokens = num_frames * (math.ceil(height / patch) * math.ceil(width / patch) + 5)
+        if tokens > self.options.max_tokens_all_to_all:
+            raise UserError(
+                f"{num_frames} frames at {width}x{height} make {tokens:,} tokens for global attention, "
+                f"above the limit of {self.options.max_tokens_all_to_all:,}; use fewer frames "
+                "(--max-frames), "
+                "a smaller --max-pixels, or a model with the online backbone"
+            )
+        notes.append(f"all-to-all backbone: {num_frames} frames in one pass")
+        out = self.model.forward_all(images.to(self.device))
+        g, s = out.geometry, out.segmentation
+        focal = estimate_focal(g.local_points[0].float())
+        intrinsics = intrinsics_from_focal(focal, height, width)
+        return ModelOutputs(
+            points=g.points[0].float().cpu(),
+            conf=g.conf[0].float().cpu(),
+            camera_poses=g.camera_poses[0].float().cpu(),
+            intrinsics=intrinsics.cpu(),
+            class_logits=s.class_logits[0].float().cpu(),
+            mask_logits=s.mask_logits[0].to(torch.float16).cpu(),
+            query_embeddings=None if s.query_embeddings is None else s.query_embeddings[0].float().cpu(),
+            logit_scale=self.model.logit_scale,
+        )
+
+
+def predict(model, frames, options: PredictOptions | None = None) -> Prediction:
+    """Convenience wrapper: `Predictor(model, options).predict(frames)`."""
+    return Predictor(model, options).predict(frames)
