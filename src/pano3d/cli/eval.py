@@ -1,17 +1,198 @@
-"""`pano3d eval` (not yet available)."""
+"""`pano3d eval`: benchmark protocols on prediction files, the ScanNet benchmark drop-in, shard merging.
+
+    pano3d eval --data DIR (--pred DIR | --model M) [--protocol unite|iggt|pq|all] [-o metrics.json]
+                [--shard I/N] [--classes NAME|FILE] [--frames all|linspace|uniform200_first20]
+    pano3d eval --merge SHARD.json [SHARD.json ...] -o OUT.json
+    pano3d eval scannet-instance --gt DIR --pred DIR [--class-agnostic] [-o FILE.json]
+    pano3d eval scannet-semantic --gt DIR --pred DIR [-o FILE.json]
+Formats and definitions: docs/evaluation.md.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import sys
+from pathlib import Path
 
 from pano3d.errors import UserError
 
-HELP = "eval (not yet available in this version)"
+HELP = "evaluate predictions (UNITE / IGGT / PQ protocols, ScanNet benchmark drop-in, shard merge)"
+DROP_IN_MODES = ("scannet-instance", "scannet-semantic")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rest", nargs=argparse.REMAINDER)
+    parser.add_argument(
+        "mode",
+        nargs="?",
+        choices=DROP_IN_MODES,
+        help="official ScanNet benchmark formats (--gt / --pred folders)",
+    )
+    parser.add_argument("--data", type=Path, help="GT scene folder, or a folder of scene folders")
+    parser.add_argument(
+        "--pred", type=Path, help="prediction folder (<pred>/<scene>/predictions.npz, or official)"
+    )
+    parser.add_argument("--model", help="model to run on --data (needs the inference module)")
+    parser.add_argument("--gt", type=Path, help="official GT folder (scannet-instance / scannet-semantic)")
+    parser.add_argument("--class-agnostic", action="store_true", help="scannet-instance: class-agnostic AP")
+    parser.add_argument("--protocol", choices=("unite", "iggt", "pq", "all"), default="all")
+    parser.add_argument("--classes", help="class set name or class file overriding each scene's meta.json")
+    parser.add_argument("--frames", choices=("all", "linspace", "uniform200_first20"), default="all",
+                        help="subset of the predicted frames to evaluate (default all)")  # fmt: skip
+    parser.add_argument(
+        "--frame-count", type=int, default=20, help="frames kept by --frames linspace / uniform"
+    )
+    parser.add_argument(
+        "--shard", help="evaluate only shard I of N (0-based, scenes sorted by name), e.g. 0/4"
+    )
+    parser.add_argument("--merge", nargs="+", type=Path, metavar="SHARD.json", help="merge shard reports")
+    parser.add_argument(
+        "--min-region-size", type=int, default=100, help="instance AP minimum size [vertices]"
+    )
+    parser.add_argument("--voxel-size", type=float, default=0.1, help="IGGT voxel size [m]")
+    parser.add_argument(
+        "--min-confidence", type=float, default=None, help="IGGT: drop predicted points below"
+    )
+    parser.add_argument("--no-align", action="store_true", help="IGGT: skip the Sim(3) alignment")
+    parser.add_argument("-o", "--output", type=Path, help="write the results as JSON")
+    parser.add_argument("--quiet", action="store_true", help="no table and no progress bar")
+
+
+def _parse_shard(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        index, count = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise UserError(f"--shard {text!r}: expected I/N with integers, e.g. 0/4") from None
+    if count < 1 or not 0 <= index < count:
+        raise UserError(f"--shard {text!r}: need N >= 1 and 0 <= I < N")
+    return index, count
+
+
+def _emit(data: dict, table: str, args: argparse.Namespace) -> int:
+    from pano3d.eval.report import write_json
+
+    if not args.quiet:
+        print(table)
+    if args.output:
+        write_json(args.output, data)
+        if not args.quiet:
+            print(f"wrote {args.output}")
+    return 0
+
+
+def _run_drop_in(args: argparse.Namespace) -> int:
+    from pano3d.eval.scannet_format import evaluate_instance_folders, evaluate_semantic_folders
+
+    if args.gt is None or args.pred is None:
+        raise UserError(f"'pano3d eval {args.mode}' needs --gt DIR and --pred DIR")
+    if args.mode == "scannet-instance":
+        data, table = evaluate_instance_folders(args.gt, args.pred, class_agnostic=args.class_agnostic)
+    else:
+        if args.class_agnostic:
+            raise UserError("--class-agnostic applies to scannet-instance only")
+        data, table = evaluate_semantic_folders(args.gt, args.pred)
+    return _emit(data, table, args)
+
+
+def _model_predictions(model: str):
+    try:
+        predictor = importlib.import_module("pano3d.inference.predictor")
+    except ImportError:
+        raise UserError(
+            "--model needs the inference module (pano3d.inference.predictor), which is not available; "
+            "run 'pano3d predict' and pass its outputs with --pred DIR"
+        ) from None
+    hook = getattr(predictor, "predict_for_eval", None)
+    if hook is None:
+        raise UserError(
+            "--model needs the inference module's pano3d.inference.predictor.predict_for_eval(model, "
+            "scene_dir), which this installation lacks; run 'pano3d predict' and pass --pred DIR"
+        )
+    return lambda scene_dir: hook(model, scene_dir)
+
+
+def _run_protocols(args: argparse.Namespace) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from pano3d.eval import protocols as P
+    from pano3d.eval.dataset_io import (
+        PREDICTION_FILE,
+        list_scenes,
+        prediction_from_arrays,
+        read_prediction,
+        read_scene,
+    )
+    from pano3d.eval.report import build_report, format_table
+    from pano3d.eval.scene import select_frames
+
+    if args.data is None or (args.pred is None) == (args.model is None):
+        raise UserError("'pano3d eval' needs --data DIR and exactly one of --pred DIR or --model M")
+    if args.frame_count < 1:
+        raise UserError("--frame-count must be >= 1")
+    protocols = ("unite", "iggt", "pq") if args.protocol == "all" else (args.protocol,)
+    scenes = list_scenes(args.data)
+    shard = _parse_shard(args.shard)
+    if shard:
+        scenes = scenes[shard[0] :: shard[1]]
+    model_predict = _model_predictions(args.model) if args.model else None
+    unite_opts = P.UniteOptions(min_region_size=args.min_region_size)
+    iggt_opts = P.IggtOptions(
+        voxel_size=args.voxel_size, min_confidence=args.min_confidence, align=not args.no_align
+    )
+    classes = None
+    scene_stats: dict[str, dict] = {}
+    for scene_dir in tqdm(scenes, desc="eval", unit="scene", disable=args.quiet, file=sys.stderr):
+        gt = read_scene(scene_dir, args.classes)
+        scene_classes = {
+            "ids": list(gt.class_ids),
+            "names": list(gt.class_names),
+            "thing_ids": list(gt.thing_ids),
+        }
+        if classes is None:
+            classes = scene_classes
+        elif classes != scene_classes:
+            raise UserError(f"scene {gt.name} uses other classes than the first scene; pass --classes")
+        if model_predict is not None:
+            pred, frames = prediction_from_arrays(model_predict(scene_dir), gt, f"model output for {gt.name}")
+        else:
+            pred, frames = read_prediction(args.pred / gt.name / PREDICTION_FILE, gt)
+        keep = select_frames(len(frames), args.frames, args.frame_count)
+        gt_sub, pred_sub = gt.subset(np.asarray(frames)[keep]), pred.subset(keep)
+        stats = {}
+        for protocol in protocols:
+            try:
+                if protocol == "unite":
+                    stats["unite"] = P.unite_scene(gt_sub, pred_sub, unite_opts)
+                elif protocol == "iggt":
+                    stats["iggt"] = P.iggt_scene(gt_sub, pred_sub, iggt_opts)
+                else:
+                    stats["pq"] = P.pq_scene(gt_sub, pred_sub)
+            except ValueError as exc:
+                raise UserError(f"scene {gt.name}, protocol {protocol}: {exc}") from None
+        scene_stats[gt.name] = stats
+    options = {"frames": args.frames, "frame_count": args.frame_count}
+    options.update(unite=vars(unite_opts), iggt=vars(iggt_opts))
+    report = build_report(scene_stats, protocols, classes or {}, options)
+    if shard:
+        report["shard"] = {"index": shard[0], "count": shard[1]}
+    return _emit(report, format_table(report), args)
+
+
+def _run_merge(args: argparse.Namespace) -> int:
+    from pano3d.eval.report import format_table, merge_reports
+
+    if args.output is None:
+        raise UserError("--merge needs -o OUT.json")
+    report = merge_reports(args.merge)
+    return _emit(report, format_table(report), args)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise UserError("'pano3d eval' is not yet available in this version")
+    if args.mode in DROP_IN_MODES:
+        return _run_drop_in(args)
+    if args.merge:
+        return _run_merge(args)
+    return _run_protocols(args)

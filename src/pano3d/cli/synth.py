@@ -1,17 +1,43 @@
-"""`pano3d synth` (not yet available)."""
+"""`pano3d synth OUT`: procedural multi-view panoptic scenes in a ScanNet-like layout."""
 
 from __future__ import annotations
 
 import argparse
 
+from pano3d.data.synth.batch import SynthJob, generate_dataset
+from pano3d.data.synth.generate import parse_size
 from pano3d.errors import UserError
 
-HELP = "synth (not yet available in this version)"
+HELP = "generate procedural indoor scenes (RGB, depth, poses, semantic + instance labels, mesh)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rest", nargs=argparse.REMAINDER)
+    parser.add_argument("out", metavar="OUT", help="output folder; scenes go to OUT/scene_XXXX/")
+    parser.add_argument("--scenes", type=int, default=1, help="number of scenes (default 1)")
+    parser.add_argument("--frames", type=int, default=24, help="frames per scene (default 24)")
+    parser.add_argument("--size", default="224x224", help="image size WIDTHxHEIGHT (default 224x224)")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="dataset seed; scene i uses a seed derived from (seed, i)"
+    )
+    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    parser.add_argument(
+        "--format", choices=("png", "jpg"), default="png", help="colour image format (png = lossless)"
+    )
+    parser.add_argument("--no-mesh", action="store_true", help="skip the labelled mesh (.ply)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise UserError("'pano3d synth' is not yet available in this version")
+    if args.frames < 1:
+        raise UserError(f"--frames must be >= 1, got {args.frames}")
+    job = SynthJob(
+        out=args.out,
+        seed=args.seed,
+        frames=args.frames,
+        size=parse_size(args.size),
+        image_format=args.format,
+        mesh=not args.no_mesh,
+    )
+    names = generate_dataset(job, args.scenes, args.workers, progress=not args.quiet)
+    print(f"wrote {len(names)} scene(s) to {args.out}")
+    return 0

@@ -1,0 +1,55 @@
+# Paper-scale recipe (documented, not run here): Pano3D on Pi3 (all-to-all), ScanNet++ top-100 classes.
+# Paper Sec. 4.1 / Appendix A: 8 accelerators × batch 1, AdamW, clip 1.0, 3000 warm-up steps,
+# multiplicative decays between 30 % and 95 %, 50k steps, 378×518 images, 200 queries,
+# 15-frame sequences from every 20th DSLR frame with stride 1–4, frozen encoder.
+#   torchrun --nproc_per_node 8 -m pano3d train configs/paper_pi3_scannetpp.yaml
+run_dir: runs/paper_pi3_scannetpp
+steps: 50000
+seed: 0
+device: auto
+precision: auto
+eval_every: 5000
+init_weights: weights/pano3d_pi3_init.safetensors
+task:
+  name: pano3d
+  options:
+    model_preset: paper_pi3
+    stage: joint
+    losses:
+      lambda_geo: 10.0
+    data:
+      real:
+        dataset: scannetpp
+        root: data/scannetpp
+        split_file: data/scannetpp/splits/nvs_sem_train.txt
+        num_frames: 15
+        min_stride: 1
+        max_stride: 4
+        scannetpp:
+          device: dslr
+          frame_step: 20
+      image_size: [518, 378]
+      color_jitter: true
+optim:
+  lr: 1.0e-4
+  weight_decay: 0.0
+  betas: [0.9, 0.95]
+  grad_clip: 1.0
+  groups:
+    bridge: {lr: 1.0e-4, weight_decay: 0.0}
+    segmentation: {lr: 1.0e-4, weight_decay: 0.05}
+    geometry_decoder: {lr: 1.0e-4, weight_decay: 0.0}
+schedule:
+  warmup_steps: 3000
+  decay_at: [0.3, 0.5, 0.7, 0.9, 0.95]
+  decay_factor: 0.5
+data:
+  batch_size: 1
+  num_workers: 4
+checkpoint:
+  every: 1000
+  keep_last: 3
+log:
+  every: 50
+  grad_norms_every: 500
+  grad_norms_group: geometry_decoder

@@ -1,0 +1,45 @@
+# Embedded default recipe, stage 2: joint geometry + panoptic training, starting from stage 1.
+#   pano3d train configs/synth_small_stage2.yaml
+# The Sec. 4.1 loss balance: L = lambda_geo * L_geo + L_sem with lambda_geo = 10.
+run_dir: runs/synth_small_stage2
+steps: 8000
+seed: 0
+device: auto
+precision: auto
+eval_every: 1000
+init_weights: runs/synth_small_stage1/model.safetensors
+task:
+  name: pano3d
+  options:
+    model_preset: small
+    stage: joint
+    losses:
+      lambda_geo: 10.0
+    data:
+      root: data/synth_small
+      num_frames: 8
+      min_stride: 1
+      max_stride: 2
+      image_size: [224, 224]
+optim:
+  lr: 1.0e-4
+  weight_decay: 0.0
+  grad_clip: 1.0
+  groups:
+    bridge: {lr: 1.0e-4, weight_decay: 0.0}
+    segmentation: {lr: 1.0e-4, weight_decay: 0.05}
+    geometry_decoder: {lr: 1.0e-5, weight_decay: 0.0}
+schedule:
+  warmup_steps: 500
+  decay_at: [0.3, 0.6, 0.9]
+  decay_factor: 0.5
+data:
+  batch_size: 2
+  num_workers: 2
+checkpoint:
+  every: 500
+  keep_last: 2
+log:
+  every: 20
+  grad_norms_every: 200            # semantic vs geometric gradient norms on the shared decoder
+  grad_norms_group: geometry_decoder

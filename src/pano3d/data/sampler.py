@@ -1,0 +1,57 @@
+"""Sequence sampler of the paper (appendix "Dataset"): keep every k-th frame, pick a random start
+view and a random stride s in [min_stride, max_stride], take `num_frames` frames
+{v_start, v_start + s, v_start + 2s, ...}.
+
+Randomness comes only from (seed, epoch, index), so a sequence can be re-drawn exactly after a
+restart and workers of a DataLoader need no shared state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from pano3d.errors import UserError
+
+
+@dataclass
+class SequenceSamplerConfig:
+    num_frames: int = 15
+    subsample: int = 1  # keep every k-th frame first (the paper uses 20 on ScanNet; 1 for synthetic scenes)
+    min_stride: int = 1
+    max_stride: int = 4
+    seed: int = 0
+
+
+def sampler_rng(seed: int, epoch: int, index: int, stream: int = 0) -> np.random.Generator:
+    """Independent generator per (seed, epoch, index, stream)."""
+    return np.random.default_rng([int(seed), int(epoch), int(index), int(stream)])
+
+
+def sample_sequence(
+    frame_ids: Sequence[int], cfg: SequenceSamplerConfig, epoch: int, index: int, scene: str = "scene"
+) -> list[int]:
+    """Frame ids of one training sequence drawn from the available `frame_ids` (in temporal order).
+
+    If the drawn stride does not fit, the largest stride that fits is used; a scene with fewer than
+    `num_frames` frames after subsampling raises `UserError`.
+    """
+    if cfg.num_frames < 1 or cfg.subsample < 1 or not 1 <= cfg.min_stride <= cfg.max_stride:
+        raise UserError(
+            f"sampler config: need num_frames >= 1, subsample >= 1, 1 <= min_stride <= max_stride; got {cfg}"
+        )
+    pool = list(frame_ids)[:: cfg.subsample]
+    if len(pool) < cfg.num_frames:
+        raise UserError(
+            f"{scene}: {len(pool)} frames after keeping every {cfg.subsample}-th, but sequences need "
+            f"{cfg.num_frames}; lower sampler num_frames / subsample or generate longer scenes (--frames)"
+        )
+    rng = sampler_rng(cfg.seed, epoch, index)
+    stride = int(rng.integers(cfg.min_stride, cfg.max_stride + 1))
+    if cfg.num_frames > 1:
+        stride = min(stride, (len(pool) - 1) // (cfg.num_frames - 1))
+    span = (cfg.num_frames - 1) * stride
+    start = int(rng.integers(0, len(pool) - span))
+    return [pool[start + i * stride] for i in range(cfg.num_frames)]

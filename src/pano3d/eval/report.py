@@ -1,0 +1,231 @@
+"""Evaluation reports: metrics from per-scene sufficient statistics, JSON I/O, shard merging, tables.
+
+A report (the `-o metrics.json` of `pano3d eval`) is
+    {"format": FORMAT, "protocols": [...], "classes": {"ids", "names", "thing_ids"}, "options": {...},
+     "scenes": {name: {"stats": {protocol: stats}, "metrics": {protocol: metrics}}},
+     "aggregate": {protocol: metrics}}
+`stats` are the outputs of `pano3d.eval.protocols.*_scene` (confusion matrices, voxel counts, instance match
+lists, per-frame depth values, per-scene PQ). `aggregate` is recomputed from all scenes' stats, sorted by
+scene name, so merging shards (`merge_reports`) gives exactly the numbers of a single run.
+Units: IoU / Acc / AP / PQ are fractions in [0, 1]; AbsRel and Inlier<1.03 are percentages (IGGT).
+Pooling: UNITE and voxel / 2D confusions and instance matches are pooled over scenes; depth metrics are the
+mean over scenes of the per-scene mean over frames; PQ / SQ / RQ are the mean over scenes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pano3d.errors import UserError
+from pano3d.eval.instance_ap import InstanceEvalSpec, InstanceMatchStats, summarize
+from pano3d.eval.semantic import semantic_metrics
+from pano3d.eval.voxel import VoxelCounts
+from pano3d.utils.atomic import atomic_write_text
+
+FORMAT = "pano3d-eval-v1"
+PROTOCOLS = ("unite", "iggt", "pq")
+
+
+def _finite_mean(values) -> float:
+    arr = np.asarray([np.nan if v is None else v for v in values], np.float64)
+    arr = arr[np.isfinite(arr)]
+    return float(arr.mean()) if len(arr) else float("nan")
+
+
+def _semantic_block(confusion, names, prefix: str) -> dict:
+    result = semantic_metrics(np.asarray(confusion, np.int64), names)
+    return {
+        f"miou{prefix}": result.miou,
+        f"macc{prefix}": result.macc,
+        "classes": {
+            n: {"iou": float(result.iou[i]), "acc": float(result.acc[i])} for i, n in enumerate(names)
+        },
+    }
+
+
+def _ap_block(stats_list: list[dict], names: tuple[str, ...], ids: tuple[int, ...]) -> dict:
+    spec = InstanceEvalSpec(ids, names)
+    merged = InstanceMatchStats.merge(InstanceMatchStats.from_json(s) for s in stats_list)
+    result = summarize(merged, spec)
+    out = {"ap": result.ap, "ap50": result.ap50, "ap25": result.ap25}
+    if len(names) > 1:
+        out["classes"] = {
+            n: {
+                "ap": result.per_class_ap[n],
+                "ap50": result.per_class_ap50[n],
+                "ap25": result.per_class_ap25[n],
+            }
+            for n in names
+        }
+    return out
+
+
+def unite_metrics(stats: list[dict], classes: dict) -> dict:
+    names = tuple(classes["names"])
+    confusion = sum(np.asarray(s["semantic_confusion"], np.int64) for s in stats)
+    out = _semantic_block(confusion, names, "3d")
+    instances = [s["instances"] for s in stats if s.get("instances")]
+    if instances:
+        out["instance_agnostic"] = _ap_block([i["agnostic"] for i in instances], ("instance",), (1,))
+        if all(i.get("class_aware") for i in instances):
+            things = set(classes["thing_ids"])
+            pairs = [(k + 1, n) for k, (c, n) in enumerate(zip(classes["ids"], names)) if c in things]
+            out["instance_class_aware"] = _ap_block(
+                [i["class_aware"] for i in instances], tuple(p[1] for p in pairs), tuple(p[0] for p in pairs)
+            )
+    return out
+
+
+def iggt_metrics(stats: list[dict], classes: dict) -> dict:
+    names = tuple(classes["names"])
+    out: dict[str, Any] = {}
+    for key in ("depth_abs_rel", "depth_inlier_103", "mvd_abs_rel", "mvd_inlier_103"):
+        per_scene = [_finite_mean(s[key]) for s in stats if key in s]
+        if per_scene:
+            out[key] = _finite_mean(per_scene)
+    with_2d = [s["confusion_2d"] for s in stats if "confusion_2d" in s]
+    if with_2d:
+        block = _semantic_block(sum(np.asarray(c, np.int64) for c in with_2d), names, "2d")
+        out["miou2d"], out["macc2d"] = block["miou2d"], block["macc2d"]
+        out["classes_2d"] = block["classes"]
+    with_voxel = [s["voxel"] for s in stats if "voxel" in s]
+    if with_voxel:
+        counts = VoxelCounts(
+            *(sum(np.asarray(v[k], np.int64) for v in with_voxel) for k in ("tp", "fp", "fn"))
+        )
+        out["miou3d_voxel"] = counts.miou()
+        out["classes_voxel"] = {n: {"iou": float(v)} for n, v in zip(names, counts.iou())}
+    return out
+
+
+def pq_metrics(stats: list[dict], classes: dict) -> dict:
+    return {key: _finite_mean([s[key] for s in stats]) for key in ("pq", "sq", "rq", "pq_things", "pq_stuff")}
+
+
+_METRICS = {"unite": unite_metrics, "iggt": iggt_metrics, "pq": pq_metrics}
+
+
+def metrics_for(protocol: str, stats: list[dict], classes: dict) -> dict:
+    return _METRICS[protocol](stats, classes)
+
+
+def build_report(scene_stats: dict[str, dict[str, dict]], protocols, classes: dict, options: dict) -> dict:
+    """Full report from {scene: {protocol: stats}}; per-scene and aggregate metrics, scenes sorted by name."""
+    names = sorted(scene_stats)
+    scenes = {
+        name: {
+            "stats": scene_stats[name],
+            "metrics": {
+                p: metrics_for(p, [scene_stats[name][p]], classes)
+                for p in protocols
+                if p in scene_stats[name]
+            },
+        }
+        for name in names
+    }
+    aggregate = {}
+    for protocol in protocols:
+        stats = [scene_stats[n][protocol] for n in names if protocol in scene_stats[n]]
+        if stats:
+            aggregate[protocol] = metrics_for(protocol, stats, classes)
+    return {
+        "format": FORMAT,
+        "protocols": list(protocols),
+        "classes": classes,
+        "options": options,
+        "num_scenes": len(names),
+        "scenes": scenes,
+        "aggregate": aggregate,
+    }
+
+
+def load_report(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"shard file {path} not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"cannot read {path} as a pano3d eval report: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise UserError(f"{path} is not a pano3d eval report (expected format {FORMAT!r})")
+    return data
+
+
+def merge_reports(paths) -> dict:
+    """One report from several shard reports of the same run (same protocols, classes and options)."""
+    reports = [(Path(p), load_report(p)) for p in paths]
+    if not reports:
+        raise UserError("--merge needs at least one shard file")
+    first_path, first = reports[0]
+    scene_stats: dict[str, dict] = {}
+    for path, report in reports:
+        for key in ("protocols", "classes", "options"):
+            if report[key] != first[key]:
+                raise UserError(f"{path} and {first_path} differ in '{key}'; merge shards of one run only")
+        for name, scene in report["scenes"].items():
+            if name in scene_stats:
+                raise UserError(f"scene {name} appears in more than one shard (second time in {path})")
+            scene_stats[name] = scene["stats"]
+    return build_report(scene_stats, first["protocols"], first["classes"], first["options"])
+
+
+def _json_safe(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return _json_safe(value.item())
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    return value
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    """Atomic JSON write; NaN / inf become null."""
+    atomic_write_text(path, json.dumps(_json_safe(data), indent=1, allow_nan=False) + "\n")
+
+
+def _fmt(value, scale: float = 100.0) -> str:
+    return "   n/a" if value is None or not math.isfinite(value) else f"{value * scale:6.2f}"
+
+
+def format_table(report: dict) -> str:
+    """Human-readable summary: one row per scene and an aggregate row per protocol (values in %)."""
+    columns = {
+        "unite": [("miou3d", 100), ("macc3d", 100), ("ap", 100), ("ap50", 100), ("ap25", 100)],
+        "iggt": [("depth_abs_rel", 1), ("depth_inlier_103", 1), ("mvd_abs_rel", 1), ("mvd_inlier_103", 1),
+                 ("miou2d", 100), ("macc2d", 100), ("miou3d_voxel", 100)],
+        "pq": [("pq", 100), ("sq", 100), ("rq", 100)],
+    }  # fmt: skip
+
+    def lookup(metrics: dict, key: str):
+        if key in ("ap", "ap50", "ap25"):
+            return metrics.get("instance_agnostic", {}).get(key)
+        return metrics.get(key)
+
+    lines = []
+    for protocol in report["protocols"]:
+        cols = columns[protocol]
+        width = max([len("scene"), *(len(n) for n in report["scenes"])]) + 2
+        header = f"{'scene':<{width}}" + "".join(f"{name:>{max(len(name), 6) + 2}}" for name, _ in cols)
+        lines += [f"[{protocol}]", header, "-" * len(header)]
+        rows = [(n, s["metrics"].get(protocol)) for n, s in report["scenes"].items()]
+        rows.append(("ALL", report["aggregate"].get(protocol)))
+        for name, metrics in rows:
+            if metrics is None:
+                continue
+            cells = "".join(
+                f"{_fmt(lookup(metrics, key), scale):>{max(len(key), 6) + 2}}" for key, scale in cols
+            )
+            lines.append(f"{name:<{width}}{cells}")
+        lines.append("")
+    return "\n".join(lines)

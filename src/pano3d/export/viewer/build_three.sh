@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Rebuild three.bundle.min.js from the npm package `three` (MIT, LICENSE alongside) with esbuild.
+# Needs node + npm and registry access; the result is committed, so normal use never runs this.
+set -euo pipefail
+THREE_VERSION=${THREE_VERSION:-0.187.0}
+ESBUILD_VERSION=${ESBUILD_VERSION:-0.25.12}
+here="$(cd "$(dirname "$0")" && pwd)"
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+cd "$work"
+npm pack "three@${THREE_VERSION}" >/dev/null
+mkdir -p node_modules/three && tar xzf "three-${THREE_VERSION}.tgz" -C node_modules/three --strip-components=1
+npm install --no-save --no-audit --no-fund "esbuild@${ESBUILD_VERSION}" >/dev/null
+cp "$here/three_entry.js" entry.js
+./node_modules/.bin/esbuild entry.js --bundle --minify --format=iife --global-name=THREE \
+  --legal-comments=none --banner:js="/* three.js r${THREE_VERSION#0.} (MIT, see LICENSE) + OrbitControls, bundled by esbuild ${ESBUILD_VERSION} from three_entry.js */" \
+  --outfile="$here/three.bundle.min.js"
+cp node_modules/three/LICENSE "$here/LICENSE"

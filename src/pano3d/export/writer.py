@@ -1,0 +1,114 @@
+"""Write a prediction's whole output folder (docs/outputs.md), atomically.
+
+Everything is built in a temporary folder next to OUT and renamed onto it at the end: a crash or
+Ctrl-C leaves the previous OUT (or nothing), never a mix of old and new files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pano3d.export.colmap import write_colmap
+from pano3d.export.colors import instance_colors, semantic_colors
+from pano3d.export.frustums import default_frustum_depth
+from pano3d.export.glb import write_glb
+from pano3d.export.html_viewer import DEFAULT_MAX_POINTS, QueryRelevance, viewer_html
+from pano3d.export.label_images import write_label_images
+from pano3d.export.names import frame_file_stems
+from pano3d.export.ply import write_ply
+from pano3d.export.pointcloud import PointCloud, point_cloud, subsample, voxel_downsample
+from pano3d.export.segments import coco_panoptic_document, segments_document, segments_for_cloud, write_json
+from pano3d.inference.postprocess import DEFAULT_MIN_CONFIDENCE
+from pano3d.inference.prediction import NPZ_NAME, Prediction
+from pano3d.utils.atomic import atomic_dir, atomic_write_text
+
+
+@dataclass
+class ExportOptions:
+    """What to write. The point cloud (PLY, GLB, viewer, COLMAP points, segment extents) keeps
+    points with confidence >= min_confidence, optionally one per voxel of `voxel_size`."""
+
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE
+    voxel_size: float | None = None
+    glb_max_points: int = 1_000_000
+    viewer_max_points: int = DEFAULT_MAX_POINTS
+    colmap_max_points: int = 100_000
+    label_images: bool = True
+    glb: bool = True
+    colmap: bool = True
+    viewer: bool = True
+    title: str = "pano3d"
+    query_texts: list[str] = field(default_factory=list)
+    query_text_embeddings: np.ndarray | None = None  # (T, D), one row per query text
+    seed: int = 0
+
+
+def exported_point_cloud(prediction: Prediction, options: ExportOptions) -> PointCloud:
+    cloud = point_cloud(prediction, options.min_confidence)
+    if options.voxel_size:
+        cloud = voxel_downsample(cloud, options.voxel_size)
+    return cloud
+
+
+def _viewer_queries(
+    prediction: Prediction, cloud: PointCloud, options: ExportOptions
+) -> list[QueryRelevance]:
+    if not options.query_texts or options.query_text_embeddings is None or not prediction.has_queries:
+        return []
+    relevance = prediction.relevance(options.query_text_embeddings)  # (T, N, H, W)
+    flat = relevance.reshape(relevance.shape[0], -1)[:, cloud.source_index]
+    return [QueryRelevance(text, values) for text, values in zip(options.query_texts, flat)]
+
+
+def viewer_page(prediction: Prediction, options: ExportOptions) -> str:
+    """The viewer.html text for `prediction` (with query modes when options name query texts)."""
+    small = subsample(exported_point_cloud(prediction, options), options.viewer_max_points, options.seed)
+    return viewer_html(prediction, small, options.title, _viewer_queries(prediction, small, options))
+
+
+def write_viewer_file(prediction: Prediction, path: str | Path, options: ExportOptions | None = None) -> Path:
+    """(Re)write only a viewer page, atomically (e.g. `pano3d query` adding relevance modes)."""
+    path = Path(path)
+    atomic_write_text(path, viewer_page(prediction, options or ExportOptions()))
+    return path
+
+
+def write_outputs(prediction: Prediction, out_dir: str | Path, options: ExportOptions | None = None) -> Path:
+    """Write every output file of `prediction` into `out_dir` (replaced as a whole); returns it."""
+    options = options or ExportOptions()
+    out_dir = Path(out_dir)
+    stems = frame_file_stems(prediction.frame_names)
+    cloud = exported_point_cloud(prediction, options)
+    segments = segments_for_cloud(prediction, cloud)
+    prediction = dataclasses.replace(prediction, segments=segments)
+    with atomic_dir(out_dir) as tmp:
+        write_ply(tmp / "points.ply", cloud)
+        np.savez(tmp / NPZ_NAME, **prediction.to_npz_arrays())
+        encoding = "none"
+        if options.label_images:
+            encoding = write_label_images(prediction, tmp, stems)
+            write_json(tmp / "panoptic.json", coco_panoptic_document(prediction, stems))
+        write_json(
+            tmp / "segments.json", segments_document(prediction, segments, options.min_confidence, encoding)
+        )
+        if options.glb:
+            small = subsample(cloud, options.glb_max_points, options.seed)
+            depth = default_frustum_depth(small.xyz, prediction.camera_poses)
+            size = prediction.images.shape[1:3]
+            for name, colors in (
+                ("scene_rgb.glb", small.rgb),
+                ("scene_semantic.glb", semantic_colors(small.semantic)),
+                ("scene_instance.glb", instance_colors(small.instance)),
+            ):
+                write_glb(
+                    tmp / name, small.xyz, colors, prediction.camera_poses, prediction.intrinsics, size, depth
+                )
+        if options.colmap:
+            write_colmap(prediction, tmp, stems, subsample(cloud, options.colmap_max_points, options.seed))
+        if options.viewer:
+            (tmp / "viewer.html").write_text(viewer_page(prediction, options), encoding="utf-8")
+    return out_dir

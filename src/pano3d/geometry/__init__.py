@@ -1,0 +1,1 @@
+"""Geometry helpers: pinhole cameras from pointmaps (`cameras`) and point-set alignment (`alignment`)."""

@@ -1,0 +1,326 @@
+"""Raw model outputs -> per-pixel semantic / instance labels, segments and a `Prediction` (torch).
+
+Inputs (one sequence): class_logits (K, C + 1) (last column = no object), mask_logits (K, N, h, w)
+at mask resolution. Mask logits are bilinearly resized to the frame size H x W (PyTorch's
+`align_corners=False` rule), then passed through a sigmoid, so every pixel (hence every 3D point)
+gets labels.
+
+Memory: nothing of size (K, N, H, W) is built. Work goes tile by tile (one frame, a band of rows,
+all queries) through `iter_mask_probability_tiles`, with at most `tile_elements` floats per tile.
+
+* Semantic (Mask2Former's semantic inference, marginalised over queries):
+  P(c | x) = sum_k softmax(class_logits_k)[c] * sigmoid(m_k(x)) over real classes c;
+  semantic = argmax_c, or -1 where max_c P(c | x) <= `semantic_min_probability`.
+* Instances / panoptic (Mask2Former's panoptic inference over the whole sequence):
+  1. class_score_k, label_k = max / argmax over real classes of softmax(class_logits_k); keep k
+     if the argmax over all C + 1 columns is not "no object" and class_score_k > object_threshold.
+  2. mask_k = {x : sigmoid(m_k(x)) >= mask_threshold} over all frames;
+     score_k = class_score_k * mean of sigmoid(m_k) inside mask_k; drop k when mask_k is empty.
+  3. Winner takes all: each pixel goes to argmax_k score_k * sigmoid(m_k(x)) if that query's
+     probability there is >= mask_threshold, else to nothing.
+  4. Overlap filter: drop k if it wins less than `overlap_threshold` of mask_k. With
+     `iterations` > 1, steps 3-4 are redone on the survivors.
+  5. One segment per surviving thing query; the surviving queries of one stuff class merge into
+     one segment. Segment ids are 1..S by decreasing score and are shared by all frames.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from pano3d.inference.prediction import Prediction, Segment
+
+DEFAULT_MIN_CONFIDENCE = 1.5
+
+
+@dataclass
+class PostprocessConfig:
+    """Thresholds of the panoptic inference (module doc) and of the exported point cloud."""
+
+    object_threshold: float = 0.5
+    mask_threshold: float = 0.5
+    overlap_threshold: float = 0.8
+    iterations: int = 1
+    semantic_min_probability: float = 0.0
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE
+    tile_elements: int = 1 << 23
+
+
+@dataclass
+class ModelOutputs:
+    """What the model returns for one sequence of N frames (torch or numpy, any float dtype).
+
+    points (N, H, W, 3); conf (N, H, W); camera_poses (N, 4, 4) camera-to-world OpenCV;
+    intrinsics (N, 3, 3); class_logits (K, C + 1); mask_logits (K, N, h, w);
+    query_embeddings (K, D) in the text space; logit_scale: the class-logit multiplier.
+    """
+
+    points: torch.Tensor
+    conf: torch.Tensor
+    camera_poses: torch.Tensor
+    intrinsics: torch.Tensor
+    class_logits: torch.Tensor
+    mask_logits: torch.Tensor
+    query_embeddings: torch.Tensor | None = None
+    logit_scale: float | None = None
+
+
+@dataclass
+class SegmentationResult:
+    """semantic (N, H, W) int32 (-1 none); semantic_probability (N, H, W) float32;
+    instance (N, H, W) int32 (0 none); query_scores (K,) float32 (0 for queries never kept)."""
+
+    semantic: np.ndarray
+    semantic_probability: np.ndarray
+    instance: np.ndarray
+    segments: list[Segment]
+    query_scores: np.ndarray
+
+
+def _bilinear_taps(out_size: int, in_size: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Source indices i0, i1 and weight of i1 for each output index (align_corners=False)."""
+    scale = in_size / out_size
+    src = ((torch.arange(out_size, dtype=torch.float64) + 0.5) * scale - 0.5).clamp(min=0.0)
+    i0 = src.floor().long().clamp(max=in_size - 1)
+    i1 = (i0 + 1).clamp(max=in_size - 1)
+    return i0, i1, (src - i0).float()
+
+
+def resize_logits_rows(logits: torch.Tensor, size: tuple[int, int], rows: slice) -> torch.Tensor:
+    """Bilinear resize of (K, h, w) logits to (K, H, W), computing only output rows `rows`.
+
+    Equals `F.interpolate(logits[None], size, mode="bilinear", align_corners=False)[0][:, rows]`:
+    rows are interpolated by hand (two source rows per output row), columns by `F.interpolate`.
+    """
+    height, width = size
+    y0, y1, wy = (t[rows] for t in _bilinear_taps(height, logits.shape[1]))
+    logits = logits.float()
+    vertical = torch.lerp(logits.index_select(1, y0), logits.index_select(1, y1), wy[None, :, None])
+    num, band, _ = vertical.shape
+    flat = vertical.reshape(num * band, 1, -1)
+    return F.interpolate(flat, size=width, mode="linear", align_corners=False).reshape(num, band, width)
+
+
+def iter_mask_probability_tiles(
+    mask_logits: torch.Tensor, size: tuple[int, int], tile_elements: int = 1 << 23, channels: int = 0
+) -> Iterator[tuple[int, slice, torch.Tensor]]:
+    """Yield (frame, rows, probabilities (K, len(rows), W)) covering every frame of (K, N, h, w).
+
+    Bands hold about `tile_elements` values per channel row, counting max(K, `channels`) channels
+    (pass the number of classes when the caller expands tiles to (C, rows, W)).
+    """
+    num_queries, num_frames = mask_logits.shape[:2]
+    height, width = size
+    band = max(1, min(height, tile_elements // max(1, max(num_queries, channels) * width)))
+    for frame in range(num_frames):
+        frame_logits = mask_logits[:, frame]
+        for start in range(0, height, band):
+            rows = slice(start, min(height, start + band))
+            yield frame, rows, resize_logits_rows(frame_logits, size, rows).sigmoid_()
+
+
+def semantic_probabilities(
+    class_logits: torch.Tensor, mask_logits: torch.Tensor, frame: int, size: tuple[int, int]
+) -> torch.Tensor:
+    """(C, H, W) marginal class probabilities of one frame (for evaluation code that needs them)."""
+    class_probs = class_logits.float().softmax(-1)[:, :-1]
+    probs = resize_logits_rows(mask_logits[:, frame], size, slice(0, size[0])).sigmoid_()
+    return torch.einsum("kc,kyx->cyx", class_probs, probs)
+
+
+def _assign_pixels(
+    mask_logits: torch.Tensor,
+    size: tuple[int, int],
+    queries: torch.Tensor,
+    scores: torch.Tensor,
+    mask_threshold: float,
+    tile_elements: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Winner-takes-all over `queries` -> (N, H, W) int32 query index (-1 none), won areas (len(queries),)."""
+    num_frames = mask_logits.shape[1]
+    winners = np.full((num_frames, *size), -1, np.int32)
+    won = torch.zeros(len(queries), dtype=torch.int64)
+    if len(queries) == 0:
+        return winners, won.numpy()
+    subset = mask_logits[queries]
+    for frame, rows, probs in iter_mask_probability_tiles(subset, size, tile_elements):
+        _, best = (scores[:, None, None] * probs).max(dim=0)
+        best_prob = probs.gather(0, best[None])[0]
+        assigned = best_prob >= mask_threshold
+        won += torch.bincount(best[assigned], minlength=len(queries))
+        winners[frame, rows] = torch.where(assigned, queries[best], -1).numpy()
+    return winners, won.numpy()
+
+
+def segment_queries(
+    class_logits: torch.Tensor,
+    mask_logits: torch.Tensor,
+    size: tuple[int, int],
+    class_names: list[str],
+    is_thing: np.ndarray,
+    config: PostprocessConfig | None = None,
+) -> SegmentationResult:
+    """Semantic and panoptic inference for a sequence (module doc). size = (H, W) of the frames."""
+    config = config or PostprocessConfig()
+    num_queries, num_frames = mask_logits.shape[:2]
+    num_classes = class_logits.shape[1] - 1
+    if len(class_names) != num_classes:
+        raise ValueError(f"{len(class_names)} class names for {num_classes} classes in class_logits")
+    all_probs = class_logits.float().softmax(-1)
+    class_probs = all_probs[:, :-1]
+    class_score, label = class_probs.max(-1)
+    candidate = (all_probs.argmax(-1) != num_classes) & (class_score > config.object_threshold)
+
+    semantic = np.empty((num_frames, *size), np.int32)
+    semantic_probability = np.empty((num_frames, *size), np.float32)
+    mask_area = torch.zeros(num_queries, dtype=torch.float64)
+    mask_prob_sum = torch.zeros(num_queries, dtype=torch.float64)
+    tiles = iter_mask_probability_tiles(mask_logits, size, config.tile_elements, channels=num_classes)
+    for frame, rows, probs in tiles:
+        marginal = torch.einsum("kc,kyx->cyx", class_probs, probs)
+        best_prob, best_class = marginal.max(dim=0)
+        best_class[best_prob <= config.semantic_min_probability] = -1
+        semantic[frame, rows] = best_class.numpy()
+        semantic_probability[frame, rows] = best_prob.numpy()
+        inside = probs >= config.mask_threshold
+        mask_area += inside.sum(dim=(1, 2))
+        mask_prob_sum += (probs * inside).sum(dim=(1, 2))
+
+    mask_score = (mask_prob_sum / mask_area.clamp(min=1)).float()
+    scores = class_score * mask_score
+    kept = torch.nonzero(candidate & (mask_area > 0)).flatten()
+    winners = np.full((num_frames, *size), -1, np.int32)
+    for _ in range(max(1, config.iterations)):
+        winners, won = _assign_pixels(
+            mask_logits, size, kept, scores[kept], config.mask_threshold, config.tile_elements
+        )
+        survives = torch.from_numpy(won > 0) & (
+            torch.from_numpy(won).double() >= config.overlap_threshold * mask_area[kept]
+        )
+        if bool(survives.all()):
+            break
+        dropped = kept[~survives].numpy()
+        winners[np.isin(winners, dropped)] = -1
+        kept = kept[survives]
+
+    query_scores = torch.where(
+        torch.isin(torch.arange(num_queries), kept), scores, torch.zeros_like(scores)
+    ).numpy()
+    segments, query_to_segment = _build_segments(
+        kept.numpy(), query_scores, label.numpy(), class_names, is_thing
+    )
+    lookup = np.zeros(num_queries + 1, np.int32)
+    for query, segment_id in query_to_segment.items():
+        lookup[query] = segment_id
+    instance = lookup[winners]  # index -1 -> lookup[-1] == 0 (the extra slot)
+    pixel_counts = np.bincount(instance.ravel(), minlength=len(segments) + 1)
+    segments = [replace(s, pixel_count=int(pixel_counts[s.id])) for s in segments]
+    return SegmentationResult(
+        semantic, semantic_probability, instance, segments, query_scores.astype(np.float32)
+    )
+
+
+def _build_segments(
+    kept: np.ndarray, scores: np.ndarray, labels: np.ndarray, class_names: list[str], is_thing: np.ndarray
+) -> tuple[list[Segment], dict[int, int]]:
+    """Group kept queries into segments (stuff merged per class); ids 1..S by decreasing score."""
+    groups: dict[tuple[str, int], list[int]] = {}
+    for query in kept.tolist():
+        cls = int(labels[query])
+        key = ("thing", query) if is_thing[cls] else ("stuff", cls)
+        groups.setdefault(key, []).append(query)
+    ordered = sorted(groups.values(), key=lambda qs: (-max(scores[q] for q in qs), qs[0]))
+    segments, query_to_segment = [], {}
+    for segment_id, queries in enumerate(ordered, start=1):
+        cls = int(labels[queries[0]])
+        segments.append(
+            Segment(
+                id=segment_id,
+                class_id=cls,
+                class_name=class_names[cls],
+                is_thing=bool(is_thing[cls]),
+                score=float(max(scores[q] for q in queries)),
+                query_indices=sorted(queries),
+            )
+        )
+        query_to_segment.update({q: segment_id for q in queries})
+    return segments, query_to_segment
+
+
+def segment_geometry(segments: list[Segment], point_instance: np.ndarray, xyz: np.ndarray) -> list[Segment]:
+    """Fill point_count / box_min / box_max from a point cloud: point_instance (P,), xyz (P, 3)."""
+    result = []
+    order = np.argsort(point_instance, kind="stable")
+    sorted_ids = point_instance[order]
+    for segment in segments:
+        lo, hi = np.searchsorted(sorted_ids, [segment.id, segment.id + 1])
+        if hi == lo:
+            result.append(replace(segment, point_count=0, box_min=None, box_max=None))
+            continue
+        pts = xyz[order[lo:hi]]
+        result.append(
+            replace(
+                segment,
+                point_count=int(hi - lo),
+                box_min=[float(v) for v in pts.min(axis=0)],
+                box_max=[float(v) for v in pts.max(axis=0)],
+            )
+        )
+    return result
+
+
+def _numpy(value, dtype) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        value = (
+            value.detach().cpu().float().numpy()
+            if value.is_floating_point()
+            else value.detach().cpu().numpy()
+        )
+    return np.ascontiguousarray(np.asarray(value), dtype=dtype)
+
+
+def build_prediction(
+    outputs: ModelOutputs,
+    images: np.ndarray,
+    frame_names: list[str],
+    class_names: list[str],
+    is_thing: np.ndarray,
+    config: PostprocessConfig | None = None,
+    notes: list[str] | None = None,
+) -> Prediction:
+    """Turn one sequence's model outputs and its (N, H, W, 3) uint8 input frames into a `Prediction`."""
+    config = config or PostprocessConfig()
+    is_thing = np.asarray(is_thing, bool)
+    height, width = images.shape[1:3]
+    class_logits = torch.as_tensor(outputs.class_logits).detach().cpu().float()
+    mask_logits = torch.as_tensor(outputs.mask_logits).detach().cpu()
+    result = segment_queries(class_logits, mask_logits, (height, width), class_names, is_thing, config)
+    points = _numpy(outputs.points, np.float32)
+    confidence = _numpy(outputs.conf, np.float32)
+    valid = confidence >= config.min_confidence
+    segments = segment_geometry(result.segments, result.instance[valid], points[valid])
+    has_queries = outputs.query_embeddings is not None and outputs.logit_scale is not None
+    return Prediction(
+        images=np.ascontiguousarray(images, np.uint8),
+        points=points,
+        confidence=confidence,
+        camera_poses=_numpy(outputs.camera_poses, np.float32),
+        intrinsics=_numpy(outputs.intrinsics, np.float32),
+        semantic=result.semantic,
+        instance=result.instance,
+        segments=segments,
+        class_names=list(class_names),
+        is_thing=is_thing,
+        frame_names=list(frame_names),
+        query_embeddings=_numpy(outputs.query_embeddings, np.float32) if has_queries else None,
+        query_mask_logits=_numpy(mask_logits, np.float16) if has_queries else None,
+        query_scores=result.query_scores,
+        query_class_logits=class_logits.numpy() if has_queries else None,
+        logit_scale=float(outputs.logit_scale) if has_queries else None,
+        notes=list(notes or []),
+    )

@@ -1,0 +1,118 @@
+"""Pano3D model folders and shipped model names.
+
+A Pano3D folder is a backbone folder (see `pano3d.backbones.io`) with architecture "pano3d":
+
+    OUT/config.json        {"format": "pano3d-model", "version": 1, "architecture": "pano3d",
+                            "config": <Pano3DConfig as a mapping>}
+    OUT/model.safetensors  keys backbone.* and head.*
+
+`load_pano3d` also accepts a backbone-only folder (architecture "must3r" / "pi3"; the head is
+freshly initialised) and a shipped model name, resolved to the package folder
+`pano3d/weights/<name>/`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from importlib import resources
+from pathlib import Path
+
+import torch
+
+from pano3d.backbones.io import load_backbone_folder, load_state_strict, save_backbone_folder
+from pano3d.config import from_dict, to_dict
+from pano3d.errors import UserError
+from pano3d.heads.config import HeadConfig
+from pano3d.model.config import ARCHITECTURE_OF_BACKBONE, BACKBONE_OF_ARCHITECTURE, Pano3DConfig
+from pano3d.model.pano3d import Pano3D, build_backbone
+
+logger = logging.getLogger(__name__)
+
+ARCHITECTURE = "pano3d"
+
+
+def weights_dir() -> Path:
+    """The package folder holding shipped models, one sub-folder per name."""
+    return Path(str(resources.files("pano3d") / "weights"))
+
+
+def available_model_names() -> list[str]:
+    """Names of the shipped models (sub-folders of `weights_dir()` with a config.json)."""
+    root = weights_dir()
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if (p / "config.json").is_file())
+
+
+def resolve_model_path(path_or_name: str | Path) -> Path:
+    """An existing folder as is, else a shipped model name -> its folder; else `UserError`."""
+    path = Path(path_or_name)
+    if path.exists():
+        return path
+    name = str(path_or_name)
+    if name in available_model_names():
+        return weights_dir() / name
+    names = ", ".join(available_model_names()) or "none are installed"
+    raise UserError(
+        f"{name!r} is neither a model folder nor a known model name; available names: {names} "
+        "(or give the path of a folder with config.json and model.safetensors)"
+    )
+
+
+def load_pano3d(
+    path_or_name: str | Path, device: str | torch.device = "cpu", head: HeadConfig | None = None
+) -> Pano3D:
+    """Load a Pano3D model from a folder or a shipped name.
+
+    head: head config for a backbone-only folder (default `HeadConfig()`); ignored for a Pano3D folder.
+    Raises `UserError` for unknown names, malformed folders, corrupt weights, or missing /
+    unexpected / mis-shaped keys.
+    """
+    path = resolve_model_path(path_or_name)
+    architecture, config_dict, state = load_backbone_folder(path)
+    if architecture == ARCHITECTURE:
+        config = from_dict(Pano3DConfig, config_dict, prefix="config")
+        with torch.device("meta"):  # no random init of weights that are overwritten anyway
+            model = Pano3D(config)
+        load_state_strict(model, state, where=f"model folder {path}", assign=True)
+        return _checked_materialised(model, path).to(device)
+    if architecture in BACKBONE_OF_ARCHITECTURE:
+        config = Pano3DConfig(
+            backbone=BACKBONE_OF_ARCHITECTURE[architecture],
+            backbone_config=config_dict,
+            head=dataclasses.replace(head, class_names=list(head.class_names))
+            if head is not None
+            else HeadConfig(),
+        )
+        with torch.device("meta"):
+            backbone = build_backbone(config)
+        load_state_strict(backbone, state, where=f"model folder {path}", assign=True)
+        model = _checked_materialised(Pano3D(config, backbone=backbone), path)
+        logger.warning(
+            "%s holds only a %s backbone: the segmentation head is freshly initialised (untrained)",
+            path,
+            architecture,
+        )
+        return model.to(device)
+    allowed = ", ".join([ARCHITECTURE, *BACKBONE_OF_ARCHITECTURE])
+    raise UserError(f"{path}: architecture {architecture!r} is not a Pano3D model; allowed: {allowed}")
+
+
+def _checked_materialised(model: Pano3D, path: Path) -> Pano3D:
+    """Every parameter and buffer must have come from the file (none left on the meta device)."""
+    left = [name for name, t in [*model.named_parameters(), *model.named_buffers()] if t.is_meta]
+    if left:
+        raise RuntimeError(f"loading {path} left tensors without values: {', '.join(left[:8])}")
+    return model
+
+
+def save_pano3d(model: Pano3D, path: str | Path) -> Path:
+    """Write a Pano3D folder atomically (the folder appears whole or not at all)."""
+    return save_backbone_folder(model, to_dict(model.config), path, architecture=ARCHITECTURE)
+
+
+def save_backbone_only(model: Pano3D, path: str | Path) -> Path:
+    """Write only the backbone, as a backbone folder ("must3r" / "pi3")."""
+    architecture = ARCHITECTURE_OF_BACKBONE[model.config.backbone]
+    return save_backbone_folder(model.backbone, model.config.backbone_config, path, architecture=architecture)

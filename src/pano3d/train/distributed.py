@@ -1,0 +1,126 @@
+"""Process-group set-up for `torchrun` and a deterministic, resumable sharded batch sampler.
+
+Launch: `torchrun --nproc_per_node K [--nnodes ... --rdzv-endpoint ...] -m pano3d train cfg.yaml`.
+torchrun sets RANK / WORLD_SIZE / LOCAL_RANK; without them the run is a single process.
+Backend: nccl on CUDA, gloo on CPU.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+import torch.distributed as dist
+
+
+@dataclass
+class DistContext:
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+    device: torch.device = torch.device("cpu")
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+    def barrier(self) -> None:
+        if self.enabled:
+            dist.barrier()
+
+    def mean_scalars(self, values: dict[str, float]) -> dict[str, float]:
+        """Average scalar metrics over ranks (keys must match on every rank)."""
+        if not self.enabled or not values:
+            return values
+        keys = sorted(values)
+        # gloo reduces CPU tensors, nccl CUDA tensors
+        device = self.device if dist.get_backend() == "nccl" else torch.device("cpu")
+        tensor = torch.tensor([values[k] for k in keys], dtype=torch.float64, device=device)
+        dist.all_reduce(tensor)
+        return {k: float(v) / self.world_size for k, v in zip(keys, tensor.tolist())}
+
+
+def resolve_device(requested: str, local_rank: int) -> torch.device:
+    """`auto` picks cuda:<local_rank> when CUDA is available, else cpu."""
+    if requested == "auto":
+        requested = "cuda" if torch.cuda.is_available() else "cpu"
+    if requested.startswith("cuda"):
+        from pano3d.errors import UserError
+
+        if not torch.cuda.is_available():
+            raise UserError(f"device {requested!r} requested but CUDA is not available; use --device cpu")
+        return torch.device(requested if ":" in requested else f"cuda:{local_rank}")
+    return torch.device("cpu")
+
+
+def init_distributed(requested_device: str) -> DistContext:
+    """Join the process group if launched by torchrun; otherwise a single-process context."""
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    device = resolve_device(requested_device, local_rank)
+    if world_size > 1 and not dist.is_initialized():
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        timeout = datetime.timedelta(minutes=30)
+        dist.init_process_group(backend, rank=rank, world_size=world_size, timeout=timeout)
+    return DistContext(rank=rank, world_size=world_size, local_rank=local_rank, device=device)
+
+
+def shutdown_distributed() -> None:
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
+
+
+class ShardedBatchSampler:
+    """Yields this rank's index batches; the data position is (epoch, batch index in the epoch).
+
+    Each epoch draws one permutation of `range(num_samples)` from a generator seeded with
+    `seed + epoch` (identity order when `shuffle=False`), cuts it into global batches of
+    `batch_size * world_size` (an incomplete last one is dropped) and gives rank r the slice
+    `[r * batch_size, (r + 1) * batch_size)` of each. So K processes with batch b see exactly
+    the samples one process with batch K·b sees, and `start_batch` resumes mid-epoch without
+    loading the skipped samples.
+    """
+
+    def __init__(
+        self, num_samples: int, batch_size: int, world_size: int = 1, rank: int = 0,
+        seed: int = 0, shuffle: bool = True,
+    ) -> None:
+        self.num_samples = num_samples
+        self.batch_size = batch_size
+        self.world_size = world_size
+        self.rank = rank
+        self.seed = seed
+        self.shuffle = shuffle
+        self.epoch = 0
+        self.start_batch = 0
+
+    def set_position(self, epoch: int, start_batch: int) -> None:
+        self.epoch = epoch
+        self.start_batch = start_batch
+
+    def __len__(self) -> int:
+        """Batches per epoch (the same on every rank)."""
+        return self.num_samples // (self.batch_size * self.world_size)
+
+    def epoch_order(self, epoch: int) -> list[int]:
+        if not self.shuffle:
+            return list(range(self.num_samples))
+        generator = torch.Generator().manual_seed(self.seed + epoch)
+        return torch.randperm(self.num_samples, generator=generator).tolist()
+
+    def __iter__(self) -> Iterator[list[int]]:
+        order = self.epoch_order(self.epoch)
+        global_batch = self.batch_size * self.world_size
+        for batch_index in range(self.start_batch, len(self)):
+            start = batch_index * global_batch + self.rank * self.batch_size
+            yield order[start : start + self.batch_size]

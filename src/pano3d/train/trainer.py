@@ -1,0 +1,273 @@
+"""The generic training loop: one process or `torchrun` + DistributedDataParallel.
+
+    result = Trainer(cfg).fit()                   # fresh run in cfg.run_dir
+    result = Trainer(cfg, resume=True).fit()      # continue from the newest checkpoint, exactly
+
+Per step: forward under autocast (bf16 where supported), backward, total-norm clipping, AdamW,
+LR schedule. Rank 0 logs, evaluates and writes checkpoints; all ranks meet at barriers around
+checkpoints. Resume restores weights, optimiser, scheduler, each rank's RNG states and the data
+position, so the resumed run computes the same updates as an uninterrupted one (bit for bit on CPU
+with `deterministic: true`).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+
+from pano3d.config import save_config, to_dict
+from pano3d.errors import NonFiniteError, UserError
+from pano3d.train.autocast import resolve_precision
+from pano3d.train.checkpoint import (
+    TrainState,
+    capture_rng_state,
+    latest_checkpoint,
+    load_checkpoint,
+    load_weights,
+    restore_rng_state,
+    save_checkpoint,
+)
+from pano3d.train.config import TrainConfig
+from pano3d.train.distributed import DistContext, ShardedBatchSampler, init_distributed, shutdown_distributed
+from pano3d.train.grad_norms import per_loss_grad_norms
+from pano3d.train.logging import RunLogger
+from pano3d.train.optim import build_optimizer, parameters_of_group
+from pano3d.train.schedule import build_scheduler
+from pano3d.train.task import TrainingTask
+from pano3d.train.tasks import build_task
+
+
+@dataclass
+class TrainResult:
+    state: TrainState
+    run_dir: Path
+    export_path: Path | None
+    eval_metrics: dict[str, float] = field(default_factory=dict)
+    precision: str = "fp32"
+
+
+def move_to_device(value: Any, device: torch.device) -> Any:
+    """Tensors anywhere inside dicts / lists / tuples go to `device`; other values are kept."""
+    if isinstance(value, torch.Tensor):
+        return value.to(device, non_blocking=True)
+    if isinstance(value, dict):
+        return {k: move_to_device(v, device) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(move_to_device(v, device) for v in value)
+    return value
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, task: TrainingTask | None = None, resume: bool = False) -> None:
+        self.cfg = cfg
+        self.task = task if task is not None else build_task(cfg.task)
+        self.resume = resume
+        self.run_dir = Path(cfg.run_dir)
+
+    def fit(self) -> TrainResult:
+        """Train to `cfg.steps`, evaluate and export; restores global torch settings on exit."""
+        saved_threads = torch.get_num_threads()
+        saved_deterministic = torch.are_deterministic_algorithms_enabled()
+        ctx = init_distributed(self.cfg.device)
+        try:
+            if self.cfg.threads:
+                torch.set_num_threads(self.cfg.threads)
+            if self.cfg.deterministic:
+                os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+                torch.use_deterministic_algorithms(True)
+            return self._fit(ctx)
+        finally:
+            torch.set_num_threads(saved_threads)
+            torch.use_deterministic_algorithms(saved_deterministic)
+            shutdown_distributed()
+
+    def _check_run_dir(self) -> Path | None:
+        checkpoint = latest_checkpoint(self.run_dir)
+        if self.resume and checkpoint is None:
+            folder = self.run_dir / "checkpoints"
+            raise UserError(f"--resume: no checkpoint in {folder}; run without --resume")
+        if not self.resume and checkpoint is not None:
+            raise UserError(
+                f"run folder {self.run_dir} already has checkpoints; pass --resume to continue it "
+                "or choose another run_dir=..."
+            )
+        return checkpoint
+
+    def _fit(self, ctx: DistContext) -> TrainResult:
+        cfg, task = self.cfg, self.task
+        checkpoint = self._check_run_dir()
+        precision = resolve_precision(cfg.precision, ctx.device)
+
+        seed_everything(cfg.seed)  # identical model init on every rank
+        model = task.build_model()
+        if cfg.init_weights is not None and checkpoint is None:
+            load_weights(cfg.init_weights, model)
+        model.to(ctx.device)
+        specs = task.parameter_groups(model)
+        optimizer = build_optimizer(model, specs, cfg.optim)
+        scheduler = build_scheduler(optimizer, cfg.schedule, cfg.steps)
+        grad_norm_params = parameters_of_group(model, specs, cfg.log.grad_norms_group)
+        trainable = [p for p in model.parameters() if p.requires_grad]
+        seed_everything(cfg.seed + ctx.rank)  # per-rank streams (dropout, augmentation)
+
+        state = TrainState()
+        if checkpoint is not None:
+            state = self._restore(checkpoint, model, optimizer, scheduler, ctx)
+        elif ctx.is_main:
+            save_config(cfg, self.run_dir / "config.yaml")
+
+        train_model = model
+        if ctx.enabled:
+            device_ids = [ctx.device] if ctx.device.type == "cuda" else None
+            train_model = DistributedDataParallel(model, device_ids=device_ids)
+
+        dataset = task.build_dataset("train")
+        sampler = ShardedBatchSampler(
+            len(dataset), cfg.data.batch_size, ctx.world_size, ctx.rank, cfg.seed, cfg.data.shuffle
+        )
+        if len(sampler) == 0:
+            raise UserError(
+                f"the training set has {len(dataset)} samples, fewer than one global batch "
+                f"(data.batch_size {cfg.data.batch_size} × {ctx.world_size} processes); lower data.batch_size"
+            )
+        logger = RunLogger(
+            self.run_dir, ctx.is_main, cfg.steps, state.step, cfg.log.tensorboard, cfg.log.progress
+        )
+        logger.log("info", state.step, {
+            "event": "resume" if checkpoint else "start", "world_size": ctx.world_size,
+            "device": str(ctx.device), "precision": precision.name, "tensorboard": logger.has_tensorboard,
+        })
+        last_eval: dict[str, float] = {}
+        try:
+            for batch in self._batches(dataset, sampler, state):
+                train_model.train()
+                batch = move_to_device(batch, ctx.device)
+                with precision.autocast():
+                    out = task.training_step(train_model, batch, state.step)
+                record: dict[str, float] = {}
+                if cfg.log.grad_norms_every and state.step % cfg.log.grad_norms_every == 0 and out.losses:
+                    norms = per_loss_grad_norms(out.losses, grad_norm_params)
+                    logger.log("grad_norms", state.step, {f"grad_norm/{k}": v for k, v in norms.items()})
+                out.loss.backward()
+                max_norm = cfg.optim.grad_clip if cfg.optim.grad_clip > 0 else float("inf")
+                grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, max_norm))
+                if not np.isfinite(grad_norm):  # grads are all-reduced, so every rank agrees
+                    raise NonFiniteError(
+                        f"non-finite gradient at step {state.step} (loss {float(out.loss.detach()):.4g}); "
+                        "lower optim.lr, check the data, or use precision=fp32"
+                    )
+                lrs = {f"lr/{g['name']}": g["lr"] for g in optimizer.param_groups}
+                optimizer.step()
+                scheduler.step()
+                optimizer.zero_grad(set_to_none=True)
+                state.step += 1
+                self._advance_position(state, len(sampler))
+
+                loss_value = float(out.loss.detach())
+                logger.progress(state.step, loss_value)
+                if state.step % cfg.log.every == 0 or state.step == cfg.steps:
+                    terms = {f"loss/{k}": float(v.detach()) for k, v in out.losses.items()}
+                    record = {"loss": loss_value, **terms, **out.metrics}
+                    record = ctx.mean_scalars(record)
+                    rate = logger.steps_per_second(state.step)
+                    logger.log("train", state.step, {**record, **lrs, "grad_norm": grad_norm,
+                                                     "steps_per_s": rate, "epoch": state.epoch})
+                if cfg.eval_every and state.step % cfg.eval_every == 0 and state.step < cfg.steps:
+                    last_eval = self._evaluate(model, ctx, precision, logger, state.step)
+                due = cfg.checkpoint.every and state.step % cfg.checkpoint.every == 0
+                if due or state.step == cfg.steps:
+                    self._save(model, optimizer, scheduler, state, ctx)
+            last_eval = self._evaluate(model, ctx, precision, logger, state.step)
+            export_path = self._export(model, ctx)
+        finally:
+            logger.close()
+        return TrainResult(state, self.run_dir, export_path, last_eval, precision.name)
+
+    def _batches(self, dataset: Any, sampler: ShardedBatchSampler, state: TrainState) -> Iterator[Any]:
+        """Batches from the saved data position on, epoch after epoch, until `cfg.steps`."""
+        cfg = self.cfg
+        while state.step < cfg.steps:
+            sampler.set_position(state.epoch, state.batch_in_epoch)
+            if hasattr(dataset, "set_epoch"):  # datasets that draw sequences from (seed, epoch, index)
+                dataset.set_epoch(state.epoch)
+            loader = DataLoader(
+                dataset, batch_sampler=sampler, collate_fn=self.task.collate,
+                num_workers=cfg.data.num_workers,
+                # worker seeds come from this generator, not from the global torch RNG
+                generator=torch.Generator().manual_seed(cfg.seed * 100_003 + state.epoch),
+            )
+            for batch in loader:
+                yield batch
+                if state.step >= cfg.steps:
+                    return
+
+    @staticmethod
+    def _advance_position(state: TrainState, batches_per_epoch: int) -> None:
+        state.batch_in_epoch += 1
+        if state.batch_in_epoch == batches_per_epoch:
+            state.epoch += 1
+            state.batch_in_epoch = 0
+
+    def _restore(self, path: Path, model, optimizer, scheduler, ctx: DistContext) -> TrainState:
+        state, payload = load_checkpoint(path, model)
+        if payload["world_size"] != ctx.world_size or payload["batch_size"] != self.cfg.data.batch_size:
+            raise UserError(
+                f"checkpoint {path} was written by {payload['world_size']} process(es) with data.batch_size "
+                f"{payload['batch_size']}; resume with the same (now {ctx.world_size} and "
+                f"{self.cfg.data.batch_size}) to continue exactly"
+            )
+        optimizer.load_state_dict(payload["optimizer"])
+        scheduler.load_state_dict(payload["scheduler"])
+        restore_rng_state(payload["rng"][ctx.rank])
+        return state
+
+    def _save(self, model, optimizer, scheduler, state: TrainState, ctx: DistContext) -> None:
+        rng = [capture_rng_state()]
+        if ctx.enabled:
+            rng = [None] * ctx.world_size
+            dist.all_gather_object(rng, capture_rng_state())
+        if ctx.is_main:
+            extra = {
+                "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng,
+                "world_size": ctx.world_size, "batch_size": self.cfg.data.batch_size,
+                "config": to_dict(self.cfg),
+            }
+            save_checkpoint(self.run_dir, model, state, extra, self.cfg.checkpoint.keep_last)
+        ctx.barrier()
+
+    def _evaluate(self, model, ctx: DistContext, precision, logger: RunLogger, step: int) -> dict[str, float]:
+        """Rank 0 evaluates; RNG states are put back so evaluation never changes training."""
+        metrics: dict[str, float] = {}
+        if ctx.is_main:
+            rng = capture_rng_state()
+            model.eval()
+            with torch.no_grad(), precision.autocast():
+                metrics = self.task.evaluate(model, ctx.device)
+            model.train()
+            restore_rng_state(rng)
+            logger.log("eval", step, metrics)
+        ctx.barrier()
+        return metrics
+
+    def _export(self, model, ctx: DistContext) -> Path | None:
+        path = Path(self.cfg.export_path) if self.cfg.export_path else self.run_dir / "model.safetensors"
+        if ctx.is_main:
+            self.task.export(model, path)
+        ctx.barrier()
+        return path

@@ -1,0 +1,137 @@
+"""Writers of tiny scene folders in the ScanNet / ScanNet++ / HyperSim layouts, for the reader tests."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+# raw ScanNet ids in our tiny combined TSV: wall, chair, floor, a class outside ScanNet20
+RAW_TSV = "id\traw_category\tcategory\tcount\tnyu40id\tnyu40class\n" \
+          "1\twall\twall\t100\t1\twall\n2\tchair\tchair\t50\t5\tchair\n" \
+          "3\tfloor\tfloor\t80\t2\tfloor\n40\tpipe\tpipe\t3\t40\totherprop\n"
+
+
+def write_png(path: Path, array: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(array).save(path)
+
+
+def write_matrix(path: Path, matrix: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(" ".join(f"{v:.9g}" for v in row) for row in matrix) + "\n")
+
+
+def pose(frame: int) -> np.ndarray:
+    c2w = np.eye(4)
+    c2w[:3, 3] = [0.1 * frame, 0.0, 0.0]
+    return c2w
+
+
+def label_image(height: int, width: int) -> np.ndarray:
+    """Left half raw id 1 (wall), right half raw id 2 (chair), bottom row raw 40 (not in ScanNet20)."""
+    labels = np.ones((height, width), dtype=np.uint16)
+    labels[:, width // 2 :] = 2
+    labels[-1, :] = 40
+    return labels
+
+
+def write_scannet_scene(root: Path, name: str = "scene0000_00", frames: int = 6, lost: int = 2) -> Path:
+    """Colour 16×12 (JPEG), depth 8×6 mm, labels at colour size; frame `lost` has a -inf pose."""
+    scene = root / name
+    rng = np.random.default_rng(0)
+    k_color = np.array([[20.0, 0, 7.5, 0], [0, 20.0, 5.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    k_depth = np.array([[10.0, 0, 3.5, 0], [0, 10.0, 2.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    write_matrix(scene / "intrinsic" / "intrinsic_color.txt", k_color)
+    write_matrix(scene / "intrinsic" / "intrinsic_depth.txt", k_depth)
+    for i in range(frames):
+        scene.joinpath("color").mkdir(parents=True, exist_ok=True)
+        Image.fromarray(rng.integers(0, 255, (12, 16, 3), dtype=np.uint8)).save(scene / "color" / f"{i}.jpg")
+        write_png(scene / "depth" / f"{i}.png", np.full((6, 8), 1000 + 10 * i, dtype=np.uint16))
+        write_png(scene / "label-filt" / f"{i}.png", label_image(12, 16))
+        instance = np.zeros((12, 16), dtype=np.uint8)
+        instance[:, :8] = 1  # the wall is object 1 (stuff: dropped), the chair object 2
+        instance[:, 8:] = 2
+        write_png(scene / "instance-filt" / f"{i}.png", instance)
+        matrix = pose(i)
+        if i == lost:
+            matrix = np.full((4, 4), -np.inf)
+        write_matrix(scene / "pose" / f"{i}.txt", matrix)
+    return scene
+
+
+def write_scannetpp_scene(
+    root: Path, name: str = "0a5c013435", frames: int = 4, device: str = "dslr"
+) -> Path:
+    """Images 12×8 stored at half the 24×16 calibration size; panoptic PNGs with top-100 ids."""
+    scene = root / name / device
+    image_dir, depth_dir, transforms = {
+        "dslr": ("undistorted_images", "undistorted_depths", "transforms_undistorted.json"),
+        "iphone": ("rgb", "depth", "transforms.json"),
+    }[device]
+    suffix = ".JPG" if device == "dslr" else ".jpg"
+    entries = []
+    for i in range(frames):
+        stem = f"DSC{i:05d}" if device == "dslr" else f"frame_{i:06d}"
+        (scene / image_dir).mkdir(parents=True, exist_ok=True)
+        image = Image.fromarray(np.full((8, 12, 3), 40 * i, dtype=np.uint8))
+        image.save(scene / image_dir / f"{stem}{suffix}")
+        write_png(scene / depth_dir / f"{stem}.png", np.full((4, 6), 2000, dtype=np.uint16))
+        panoptic = np.zeros((8, 12, 3), dtype=np.uint8)
+        panoptic[:, :6, 0] = 2  # floor (top-100 index 2), instance 0
+        panoptic[:, 6:, 0] = 3  # table (index 3), instance 5 -> id 5 * 256 + 3
+        panoptic[:, 6:, 1] = 5
+        panoptic[0, :, 0] = 255  # ignore
+        write_png(scene / "panoptic" / f"{stem}.png", panoptic)
+        c2w_gl = pose(i)
+        entries.append({"file_path": f"{stem}{suffix}", "transform_matrix": c2w_gl.tolist(),
+                        "is_bad": i == frames - 1})
+    meta = {"fl_x": 30.0, "fl_y": 30.0, "cx": 11.5, "cy": 7.5, "w": 24, "h": 16, "frames": entries[::-1]}
+    (scene / "nerfstudio").mkdir(parents=True, exist_ok=True)
+    (scene / "nerfstudio" / transforms).write_text(json.dumps(meta))
+    return scene.parent
+
+
+def write_hdf5(path: Path, array: np.ndarray) -> None:
+    import h5py
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, "w") as handle:
+        handle.create_dataset("dataset", data=array)
+
+
+def write_hypersim_scene(
+    root: Path, name: str = "ai_001_001", camera: str = "cam_00", frames: int = 4
+) -> Path:
+    """8×12 frames; the camera sits 2 asset units (= 1 m) along x per frame, with a flat wall 3 m ahead."""
+    scene = root / name
+    (scene / "_detail").mkdir(parents=True, exist_ok=True)
+    (scene / "_detail" / "metadata_scene.csv").write_text(
+        "parameter_name,parameter_value\nmeters_per_asset_unit,0.5\n"
+    )
+    write_hdf5(scene / "_detail" / camera / "camera_keyframe_positions.hdf5",
+               np.array([[2.0 * i, 0, 0] for i in range(frames)]))
+    write_hdf5(scene / "_detail" / camera / "camera_keyframe_orientations.hdf5",
+               np.stack([np.eye(3)] * frames))
+    height, width = 8, 12
+    focal = (width / 2) / np.tan(np.radians(30))
+    u, v = np.meshgrid(np.arange(width) - (width - 1) / 2, np.arange(height) - (height - 1) / 2)
+    distance = 3.0 * np.sqrt((u / focal) ** 2 + (v / focal) ** 2 + 1)  # z-depth 3 m everywhere
+    distance[0, 0] = np.nan
+    semantic = np.full((height, width), 1, dtype=np.int16)  # wall
+    semantic[:, 6:] = 5  # chair
+    semantic[-1] = -1
+    instance = np.full((height, width), -1, dtype=np.int16)
+    instance[:, 6:] = 0  # HyperSim instance ids start at 0
+    for i in range(frames):
+        images = scene / "images"
+        (images / f"scene_{camera}_final_preview").mkdir(parents=True, exist_ok=True)
+        Image.fromarray(np.full((height, width, 3), 100, dtype=np.uint8)).save(
+            images / f"scene_{camera}_final_preview" / f"frame.{i:04d}.tonemap.jpg")
+        geometry = images / f"scene_{camera}_geometry_hdf5"
+        write_hdf5(geometry / f"frame.{i:04d}.depth_meters.hdf5", distance.astype(np.float16))
+        write_hdf5(geometry / f"frame.{i:04d}.semantic.hdf5", semantic)
+        write_hdf5(geometry / f"frame.{i:04d}.semantic_instance.hdf5", instance)
+    return scene

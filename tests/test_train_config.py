@@ -1,0 +1,64 @@
+from pathlib import Path
+
+import pytest
+
+from pano3d.config import apply_overrides, from_dict, load_config
+from pano3d.errors import UserError
+from pano3d.train.config import TrainConfig
+from pano3d.train.tasks import build_task
+from pano3d.train.toy_task import ToyConfig
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def test_tiny_recipe_loads_and_builds_its_task():
+    cfg = load_config(TrainConfig, CONFIGS / "tiny.yaml")
+    task = build_task(cfg.task)
+    assert isinstance(task.config, ToyConfig) and task.config.dropout == 0.1
+
+
+def test_unknown_keys_are_named_with_allowed_keys():
+    with pytest.raises(UserError, match=r"unknown config key 'warmup' in 'schedule'; allowed keys: decay_at"):
+        from_dict(TrainConfig, {"schedule": {"warmup": 10}})
+    with pytest.raises(UserError, match=r"unknown config key 'optim.lrr'; allowed keys: betas, eps"):
+        apply_overrides(TrainConfig(), ["optim.lrr=1"])
+
+
+def test_bad_values_name_the_key():
+    with pytest.raises(UserError, match="'schedule.decay_at'"):
+        apply_overrides(TrainConfig(), ["schedule.decay_at=[0.9, 0.3]"])
+    with pytest.raises(UserError, match="'precision'.*allowed values: 'auto', 'bf16', 'fp32'"):
+        apply_overrides(TrainConfig(), ["precision=fp16"])
+    with pytest.raises(UserError, match="'data.batch_size'"):
+        apply_overrides(TrainConfig(), ["data.batch_size=0"])
+    with pytest.raises(UserError, match="'device'"):
+        apply_overrides(TrainConfig(), ["device=tpu"])
+
+
+def test_task_options_are_validated_by_the_task():
+    cfg = apply_overrides(TrainConfig(), ["task.options={hiden: 3}"])
+    with pytest.raises(UserError, match=r"unknown config key 'hiden' in 'task.options'; allowed keys: "):
+        build_task(cfg.task)
+    with pytest.raises(UserError, match=r"'task.name'.*allowed values: 'toy', 'pano3d'"):
+        apply_overrides(TrainConfig(), ["task.name=other"])
+
+
+@pytest.mark.parametrize(
+    "name", ["synth_small_stage1", "synth_small_stage2", "paper_must3r_scannet", "paper_pi3_scannetpp"]
+)
+def test_pano3d_recipes_are_valid_train_configs(name):
+    cfg = load_config(TrainConfig, CONFIGS / f"{name}.yaml")
+    assert cfg.task.name == "pano3d" and cfg.optim.grad_clip == 1.0
+    if name.startswith("paper"):
+        assert cfg.schedule.warmup_steps == 3000 and cfg.data.batch_size == 1
+        assert cfg.optim.groups["segmentation"].weight_decay == 0.05
+        assert cfg.task.options["data"]["real"]["num_frames"] == 15
+
+
+def test_real_data_section_of_paper_recipes_is_a_valid_real_data_config():
+    from pano3d.data.real import RealDataConfig
+
+    for name in ("paper_must3r_scannet", "paper_pi3_scannetpp"):
+        cfg = load_config(TrainConfig, CONFIGS / f"{name}.yaml")
+        real = from_dict(RealDataConfig, cfg.task.options["data"]["real"], prefix="task.options.data.real")
+        assert real.num_frames == 15 and real.max_stride == 4
