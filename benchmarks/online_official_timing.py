@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import time
 from pathlib import Path
 
 import torch
 
-from pano3d.backbones.online import OnlineBackbone, online_preset
+from pano3d.backbones.online import OnlineBackbone, online_preset, select_views
 
 ANCHOR = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "must3r" / "official_cpu_timing.json"
 STAGES = ("encoder_10_frames_s", "decoder_update_5_keyframes_s", "decoder_render_10_frames_s", "total_s")
@@ -30,7 +31,7 @@ def one_run(model: OnlineBackbone, images: torch.Tensor) -> dict[str, float]:
         start = time.perf_counter()
         enc = model.encode_normalized(images)
         t_enc = time.perf_counter()
-        key_enc = type(enc)(enc.tokens[:, keyframes], enc.pos[:, keyframes], enc.grid, enc.image_size)
+        key_enc = select_views(enc, keyframes)
         memory, _ = model.update(key_enc)
         t_update = time.perf_counter()
         model.render(enc, memory)
@@ -63,6 +64,7 @@ def main() -> None:
         )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {peak:.0f} MiB (official {anchor['peak_rss_MiB']:.0f} MiB)")
+    print(f"load average (1, 5, 15 min) after the runs: {os.getloadavg()}; other processes distort timings")
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(
@@ -72,6 +74,7 @@ def main() -> None:
                 "threads": args.threads,
                 "runs": runs,
                 "peak_rss_MiB": peak,
+                "load_average_after": os.getloadavg(),
                 "official": anchor["runs"],
             },
             indent=2,

@@ -61,10 +61,8 @@ def machine_info() -> dict:
 
 def time_one_scene(seed: int, frames: int, size: tuple[int, int], write: bool) -> dict:
     """Wall and CPU seconds of each stage of one scene."""
-    from pano3d.data.synth.generate import SceneData
+    from pano3d.data.synth.generate import generate_scene
     from pano3d.data.synth.render import Renderer
-    from pano3d.data.synth.scene import build_scene
-    from pano3d.data.synth.trajectory import camera_path
     from pano3d.data.synth.writer import write_scene
 
     stages = {}
@@ -78,30 +76,27 @@ def time_one_scene(seed: int, frames: int, size: tuple[int, int], write: bool) -
         return clock()
 
     t = clock()
-    rng = np.random.default_rng(seed)
-    geometry = build_scene(rng)
-    c2w, intrinsics = camera_path(rng, geometry, frames, *size)
-    renderer = Renderer(geometry, exposure=1.0)
-    t = record("layout_path_bvh", t)
-    rendered = [renderer.render(c2w[i], intrinsics[i], *size) for i in range(frames)]
-    t = record("render", t)
+    scene = generate_scene(seed, frames, size)
+    t = record("generate_scene", t)
+    renderer = Renderer(scene.geometry)
+    for i in range(frames):  # the rendering part alone, same cameras
+        renderer.render(scene.camera_poses[i], scene.intrinsics[i], *size)
+    t = record("render_only", t)
     if write:
-        scene = SceneData(
-            name="bench", seed=seed, images=np.stack([f.rgb for f in rendered]),
-            depth=np.stack([f.depth for f in rendered]), intrinsics=intrinsics, camera_poses=c2w,
-            semantic=np.stack([f.semantic for f in rendered]), instance=np.stack([f.instance for f in rendered]),
-            instance_classes=geometry.instance_classes, geometry=geometry,
-        )  # fmt: skip
         with tempfile.TemporaryDirectory() as tmp:
             write_scene(scene, Path(tmp) / "scene", mesh_max_edge=None)
-            t = record("write_frames", t)
+            t = record("write_frames_png", t)
             scene.dense_mesh(0.1)
             record("dense_mesh", t)
     return stages
 
 
-def _worker(args) -> dict:
-    return time_one_scene(*args)
+def _generate_only(args) -> float:
+    from pano3d.data.synth.generate import generate_scene
+
+    start = time.process_time()
+    generate_scene(*args)
+    return time.process_time() - start
 
 
 def summarise(results: list[dict], frames: int) -> dict:
@@ -109,8 +104,9 @@ def summarise(results: list[dict], frames: int) -> dict:
     for stage in results[0]:
         wall = sum(r[stage]["wall_s"] for r in results)
         cpu = sum(r[stage]["cpu_s"] for r in results)
-        out[stage] = {"wall_s": wall, "cpu_s": cpu, "per_frame_wall_ms": 1000 * wall / (frames * len(results)),
-                      "per_frame_cpu_ms": 1000 * cpu / (frames * len(results))}  # fmt: skip
+        n = frames * len(results)
+        out[stage] = {"wall_s": wall, "cpu_s": cpu, "per_frame_wall_ms": 1000 * wall / n,
+                      "per_frame_cpu_ms": 1000 * cpu / n}  # fmt: skip
     return out
 
 
@@ -133,14 +129,16 @@ def main() -> None:
 
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
-        list(pool.map(_worker, [(1000 + i, 2, size, False) for i in range(args.workers)]))  # warm-up
+        list(pool.map(_generate_only, [(1000 + i, 2, size) for i in range(args.workers)]))  # warm-up
         parallel_start = time.perf_counter()
-        parallel = list(pool.map(_worker, [(seed, args.frames, size, False) for seed in range(args.scenes)]))
+        parallel_cpu = list(
+            pool.map(_generate_only, [(seed, args.frames, size) for seed in range(args.scenes)])
+        )
         parallel_wall = time.perf_counter() - parallel_start
 
     total_frames = args.frames * args.scenes
     serial_stages = summarise(serial, args.frames)
-    render_only = serial_stages["render"]
+    render_only = serial_stages["render_only"]
     result = {
         "machine": info,
         "config": {"scenes": args.scenes, "frames": args.frames, "size": size, "workers": args.workers},
@@ -148,10 +146,12 @@ def main() -> None:
             "stages": serial_stages,
             "frames_per_s_render_wall": 1000 / render_only["per_frame_wall_ms"],
             "frames_per_s_render_cpu": 1000 / render_only["per_frame_cpu_ms"],
-            "frames_per_s_end_to_end_wall": total_frames / serial_wall,
+            "frames_per_s_generate_wall": 1000 / serial_stages["generate_scene"]["per_frame_wall_ms"],
+            "frames_per_s_generate_cpu": 1000 / serial_stages["generate_scene"]["per_frame_cpu_ms"],
+            "wall_s_all_stages": serial_wall,
         },
         "parallel": {
-            "stages": summarise(parallel, args.frames),
+            "cpu_s_per_scene": parallel_cpu,
             "frames_per_s_wall": total_frames / parallel_wall,
             "wall_s": parallel_wall,
         },
@@ -166,10 +166,10 @@ def main() -> None:
         print(f"{stage:<22}{values['per_frame_wall_ms']:>15.1f}{values['per_frame_cpu_ms']:>15.1f}")
     print(f"{'render frames/s':<22}{result['serial']['frames_per_s_render_wall']:>15.1f}"
           f"{result['serial']['frames_per_s_render_cpu']:>15.1f}")  # fmt: skip
-    print(
-        f"end-to-end frames/s, 1 process (with PNG + mesh writing): {result['serial']['frames_per_s_end_to_end_wall']:.1f}"
-    )
-    print(f"frames/s with {args.workers} worker processes (generation, no writing): "
+    generate = result["serial"]
+    print(f"{'generate_scene frames/s':<22}{generate['frames_per_s_generate_wall']:>15.1f}"
+          f"{generate['frames_per_s_generate_cpu']:>15.1f}")  # fmt: skip
+    print(f"generate_scene frames/s with {args.workers} worker processes (wall): "
           f"{result['parallel']['frames_per_s_wall']:.1f}")  # fmt: skip
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,7 @@
 # Paper-scale recipe (documented, not run here): Pano3D on MUSt3R (online memory), ScanNet 20 classes.
 # Paper Sec. 4.1 / Appendix A: 8 accelerators × batch 1, AdamW, clip 1.0, 3000 warm-up steps then
 # multiplicative decay between 30 % and 95 % of training, 30k steps (50k for ScanNet200: set
-# task.options.data.dataset=scannet200, steps=50000), 384×512 images, 15-frame sequences from every
+# task.options.real_data.dataset=scannet200, steps=50000), 384×512 images, 15-frame sequences from every
 # 20th frame with stride 1–4, colour jitter, frozen encoder, segmentation weight decay 0.05.
 #   torchrun --nproc_per_node 8 -m pano3d train configs/paper_must3r_scannet.yaml
 # The paper gives lr 1e-4 for every group; the decay factor (0.5) and the exact decay points are
@@ -12,29 +12,26 @@ seed: 0
 device: auto
 precision: auto                    # bf16 where supported
 eval_every: 2500
-init_weights: weights/pano3d_must3r_init.safetensors   # converted MUSt3R + Mask2Former-initialised head
 task:
   name: pano3d
   options:
-    model_preset: paper_must3r
     stage: joint
-    losses:
-      lambda_geo: 10.0
-    data:
-      real:
-        dataset: scannet
-        root: data/scannet
-        split_file: data/scannet/scannetv2_train.txt
-        num_frames: 15
-        min_stride: 1
-        max_stride: 4
-        scannet:
-          classes: scannet20
-          label_source: raw
-          label_map_tsv: data/scannet/scannetv2-labels.combined.tsv
-          frame_step: 20
-      image_size: [512, 384]       # (width, height)
-      color_jitter: true
+    model: paper_must3r
+    init_from: weights/must3r_512   # converted official backbone weights (pano3d convert)
+    losses: {lambda_geo: 10.0}
+    real_data:                     # pano3d.data.real.RealDataConfig (proposed task option)
+      dataset: scannet
+      root: data/scannet
+      split_file: data/scannet/scannetv2_train.txt
+      num_frames: 15
+      min_stride: 1
+      max_stride: 4
+      scannet:
+        classes: scannet20
+        label_source: raw
+        label_map_tsv: data/scannet/scannetv2-labels.combined.tsv
+        frame_step: 20
+    transform: {size: [512, 384], crop: random, jitter: {brightness: 0.3, contrast: 0.3, saturation: 0.3}}
 optim:
   lr: 1.0e-4
   weight_decay: 0.0

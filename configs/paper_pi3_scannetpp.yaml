@@ -9,27 +9,25 @@ seed: 0
 device: auto
 precision: auto
 eval_every: 5000
-init_weights: weights/pano3d_pi3_init.safetensors
 task:
   name: pano3d
   options:
-    model_preset: paper_pi3
     stage: joint
-    losses:
-      lambda_geo: 10.0
-    data:
-      real:
-        dataset: scannetpp
-        root: data/scannetpp
-        split_file: data/scannetpp/splits/nvs_sem_train.txt
-        num_frames: 15
-        min_stride: 1
-        max_stride: 4
-        scannetpp:
-          device: dslr
-          frame_step: 20
-      image_size: [518, 378]
-      color_jitter: true
+    model: paper_pi3
+    model_overrides: {head: {num_queries: 200}}   # the paper trains 200 queries on ScanNet++
+    init_from: weights/pi3   # converted official backbone weights (pano3d convert)
+    losses: {lambda_geo: 10.0}
+    real_data:                     # pano3d.data.real.RealDataConfig (proposed task option)
+      dataset: scannetpp
+      root: data/scannetpp
+      split_file: data/scannetpp/splits/nvs_sem_train.txt
+      num_frames: 15
+      min_stride: 1
+      max_stride: 4
+      scannetpp:
+        device: dslr
+        frame_step: 20
+    transform: {size: [518, 378], crop: random, jitter: {brightness: 0.3, contrast: 0.3, saturation: 0.3}}
 optim:
   lr: 1.0e-4
   weight_decay: 0.0

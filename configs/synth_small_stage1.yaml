@@ -1,9 +1,7 @@
 # Embedded default recipe, stage 1: geometry only, on procedural scenes (`pano3d synth`).
-#   pano3d synth data/synth_small --scenes 64        # scenes first
-#   pano3d train configs/synth_small_stage1.yaml
-# The segmentation head is not trained here (loss weight 0); stage 2 loads this run's export.
-# task.options is validated by the Pano3D task's own config (pano3d.train.pano3d_task);
-# its field names follow pano3d.model.Pano3DConfig, pano3d.losses.LossConfig and pano3d.data.
+#   pano3d train configs/synth_small_stage1.yaml    # generates the scenes into data/ when missing
+# The segmentation head is frozen and not run here; stage 2 starts from this run's export
+# (runs/synth_small_stage1/model/). task.options is validated by the Pano3D task's config.
 run_dir: runs/synth_small_stage1
 steps: 4000
 seed: 0
@@ -12,17 +10,14 @@ precision: auto
 eval_every: 1000
 task:
   name: pano3d
-  options:
-    model_preset: small            # pano3d.model.config.pano3d_preset
-    stage: geometry                # geometry | joint
-    losses:
-      lambda_geo: 1.0
-    data:
-      root: data/synth_small
-      num_frames: 8
-      min_stride: 1
-      max_stride: 2
-      image_size: [224, 224]       # (width, height)
+  options:                         # pano3d.train.pano3d_task.Pano3DTaskConfig
+    stage: geometry                # geometry | joint | semantic
+    model: small                   # pano3d.model.config.pano3d_preset
+    train_data: {root: data/synth_small, scenes: 64, frames: 24, size: [224, 224], seed: 0}
+    val_data: {root: data/synth_small_val, scenes: 4, frames: 24, size: [224, 224], seed: 1000003}
+    sampler: {num_frames: 8, subsample: 1, min_stride: 1, max_stride: 2}
+    transform: {size: [224, 224], crop: random}
+    sequences_per_scene: 4
 optim:
   lr: 1.0e-4
   weight_decay: 0.0

@@ -7,20 +7,18 @@ seed: 0
 device: auto
 precision: auto
 eval_every: 1000
-init_weights: runs/synth_small_stage1/model.safetensors
 task:
   name: pano3d
   options:
-    model_preset: small
     stage: joint
-    losses:
-      lambda_geo: 10.0
-    data:
-      root: data/synth_small
-      num_frames: 8
-      min_stride: 1
-      max_stride: 2
-      image_size: [224, 224]
+    model: small
+    init_from: runs/synth_small_stage1/model   # the stage-1 export (a model folder)
+    losses: {lambda_geo: 10.0}
+    train_data: {root: data/synth_small, scenes: 64, frames: 24, size: [224, 224], seed: 0}
+    val_data: {root: data/synth_small_val, scenes: 4, frames: 24, size: [224, 224], seed: 1000003}
+    sampler: {num_frames: 8, subsample: 1, min_stride: 1, max_stride: 2}
+    transform: {size: [224, 224], crop: random}
+    sequences_per_scene: 4
 optim:
   lr: 1.0e-4
   weight_decay: 0.0

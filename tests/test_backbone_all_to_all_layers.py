@@ -32,6 +32,8 @@ def test_positions_rope_tables_are_cached_per_head_dim_and_dtype():
     first = positions.tables(rope, 8, torch.float32)
     assert positions.tables(rope, 8, torch.float32)[0] is first[0]
     assert positions.tables(rope, 16, torch.float32)[0].shape == (5, 16)
+    assert positions.tiled(3).tables(rope, 8, torch.float32)[0] is first[0]
+    assert len(positions.tiled(3)) == 15
     assert positions.tables(rope, 8, torch.bfloat16)[0].dtype == torch.bfloat16
 
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from pano3d.backbones.online import Memory, OnlineBackbone, online_preset
+from pano3d.backbones.online import Memory, OnlineBackbone, online_preset, select_views
 from pano3d.backbones.online.head import postprocess_raw
 from pano3d.convert.must3r import config_from_constructors
 from pano3d.geometry.cameras import camera_poses_from_pointmaps, estimate_focal
@@ -196,9 +196,7 @@ def test_clean_api_matches_low_level_call(model, inputs, sq64):
     images = (inputs["sq64.u8"].float() / 255)[None]
     with torch.no_grad():
         enc = model.encode(images)
-        memory, geo = model.update(
-            enc.__class__(enc.tokens[:, :3], enc.pos[:, :3], enc.grid, enc.image_size), compute_cameras=True
-        )
+        memory, geo = model.update(select_views(enc, slice(0, 3)), compute_cameras=True)
         ref_mem, ref_raw, ref_feats = model.decode(X[:, 0:3], P[:, 0:3], T[:, 0:3], return_feats=True)
         rendered = model.render(enc, memory)
     assert rel_err(geo.raw, ref_raw) < 1e-5
@@ -351,8 +349,8 @@ def test_memory_from_inference_mode_can_be_extended_outside_it():
     images = torch.rand(1, 3, 3, 64, 64)
     with torch.inference_mode():
         enc = model.encode(images)
-        memory, _ = model.update(type(enc)(enc.tokens[:, :2], enc.pos[:, :2], enc.grid, enc.image_size))
+        memory, _ = model.update(select_views(enc, slice(0, 2)))
     with torch.no_grad():
         enc = model.encode(images)
-        bigger, _ = model.update(type(enc)(enc.tokens[:, 2:], enc.pos[:, 2:], enc.grid, enc.image_size), memory)
+        bigger, _ = model.update(select_views(enc, [2]), memory)
     assert bigger.num_tokens == 3 * 16 and bigger.counters == (3, 3, 48)

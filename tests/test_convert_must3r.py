@@ -115,10 +115,10 @@ def test_official_defaults_and_activation_constant():
     assert config.img_size == 512 and config.pointmap_activation == "linear"
     plain = config_from_constructors("Dust3rEncoder()", "MUSt3R()")
     assert plain.feedback == "none" and plain.memory_mode == "norm_y"  # the official class defaults
-    scaled = config_from_constructors(
-        "Dust3rEncoder(pos_embed='RoPE100_224:512')", "MUSt3R(pos_embed='RoPE100_224:512')"
-    )
-    assert scaled.rope_f0 == pytest.approx(224 / 512)
+    with pytest.raises(UserError, match="rope_f0"):  # RoPE frequency scaling: refused until supported
+        config_from_constructors(
+            "Dust3rEncoder(pos_embed='RoPE100_224:512')", "MUSt3R(pos_embed='RoPE100_224:512')"
+        )
 
 
 @pytest.mark.parametrize(

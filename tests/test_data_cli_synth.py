@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 from pano3d.cli.main import main
+from pano3d.data.reader import SceneFolder
 
 
 def test_synth_writes_the_documented_layout(tmp_path, capsys):
@@ -40,6 +41,8 @@ def test_synth_jpeg_and_no_mesh(tmp_path):
     scene = out / "scene_0000"
     assert (scene / "color" / "0.jpg").is_file() and not list(scene.glob("*.ply"))
     assert json.loads((scene / "meta.json").read_text())["mesh"] is None
+    sample = SceneFolder(scene).read([1])
+    assert sample["images"].shape == (1, 3, 24, 32)
 
 
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys):

@@ -8,7 +8,7 @@ import torch
 from pano3d.data.dataset import SequenceDataset, collate
 from pano3d.data.sample import check_sample
 from pano3d.data.sampler import SequenceSamplerConfig
-from pano3d.data.synth.batch import SynthJob, generate_dataset
+from pano3d.data.synth.writer import generate_dataset
 from pano3d.data.transforms import TransformConfig
 from pano3d.errors import UserError
 
@@ -16,7 +16,7 @@ from pano3d.errors import UserError
 @pytest.fixture(scope="module")
 def root(tmp_path_factory):
     out = tmp_path_factory.mktemp("scenes")
-    generate_dataset(SynthJob(out=str(out), seed=9, frames=8, size=(32, 24), mesh=False), 2, progress=False)
+    generate_dataset(out, scenes=2, frames=8, size=(32, 24), seed=9, mesh=False, progress=False)
     return out
 
 
@@ -73,3 +73,8 @@ def test_scene_too_short_names_the_scene(root):
     dataset = SequenceDataset.from_folder(root, sampler=SequenceSamplerConfig(num_frames=15))
     with pytest.raises(UserError, match="scene_0000: 8 frames"):
         dataset[0]
+
+
+def test_empty_folder_is_a_user_error(tmp_path):
+    with pytest.raises(UserError, match="no scene folders"):
+        SequenceDataset.from_folder(tmp_path)

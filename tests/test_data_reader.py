@@ -112,6 +112,17 @@ def test_unknown_instance_and_label_ids(copy):
     _expect(copy, r"label[/\\]2\.png: label 500", frames=[2])
 
 
+def test_instance_and_label_that_disagree(copy):
+    from PIL import Image
+
+    visible = int(np.asarray(Image.open(copy / "instance" / "0.png")).max())
+    meta = json.loads((copy / "meta.json").read_text())
+    entry = next(e for e in meta["instances"] if e["id"] == visible)
+    entry["class_id"] = (entry["class_id"] + 1) % len(meta["class_names"])
+    (copy / "meta.json").write_text(json.dumps(meta))
+    _expect(copy, r"instance[/\\]0\.png and .*label[/\\]0\.png disagree", frames=[0])
+
+
 def test_bad_meta_and_missing_frames(copy, tmp_path):
     meta = json.loads((copy / "meta.json").read_text())
     (copy / "color" / "3.png").unlink()
@@ -126,8 +137,7 @@ def test_bad_meta_and_missing_frames(copy, tmp_path):
         SceneFolder(copy)
     with pytest.raises(UserError, match="does not exist"):
         SceneFolder(tmp_path / "nowhere")
-    with pytest.raises(UserError, match="no scene folders"):
-        list_scene_folders(tmp_path / "scene_0000" / "color")
+    assert list_scene_folders(tmp_path / "scene_0000" / "color") == []
 
 
 def test_unknown_frame_id(written):

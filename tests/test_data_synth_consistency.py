@@ -44,14 +44,27 @@ def in_image(pixel: np.ndarray) -> np.ndarray:
 
 
 def boundary_mask(depth: np.ndarray, semantic: np.ndarray, instance: np.ndarray) -> np.ndarray:
-    """Pixels whose 3x3 neighbourhood crosses a label boundary or a >5 % depth jump."""
+    """Pixels near a label boundary, a >5 % depth jump or a crease (where the surface is not planar).
+
+    On a plane, 1 / depth is an affine function of the pixel coordinates, so its second differences
+    vanish; a crease (wall corner, box edge) shows up as a non-zero second difference.
+    """
     h, w = depth.shape
-    pad = [np.pad(a, 1, mode="edge") for a in (depth, semantic, instance)]
+    inverse = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-9), 0.0)
+    crease = np.zeros((h, w), dtype=bool)
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        padded = np.pad(inverse, 1, mode="edge")
+        before = padded[1 - dy : 1 - dy + h, 1 - dx : 1 - dx + w]
+        after = padded[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+        crease |= np.abs(before + after - 2 * inverse) > 0.005 * np.maximum(inverse, 1e-9)
+    pad = [np.pad(a, 1, mode="edge") for a in (depth, semantic, instance, crease)]
     edge = np.zeros((h, w), dtype=bool)
     for dy in range(3):
         for dx in range(3):
-            d, s, i = (p[dy : dy + h, dx : dx + w] for p in pad)
-            edge |= (s != semantic) | (i != instance) | (np.abs(d - depth) > 0.05 * np.maximum(depth, 1e-6))
+            d, s, i, c = (p[dy : dy + h, dx : dx + w] for p in pad)
+            edge |= (
+                (s != semantic) | (i != instance) | (np.abs(d - depth) > 0.05 * np.maximum(depth, 1e-6)) | c
+            )
     return edge
 
 
@@ -85,6 +98,8 @@ def reprojection_stats(sample, i: int, j: int):
     target_depth = 1.0 / np.maximum(inverse_depth_at(depth[j], uv), 1e-9)
     edge = boundary_mask(depth[j], semantic[j], instance[j])[pixel[:, 1], pixel[:, 0]]
     visible = (depth[j][pixel[:, 1], pixel[:, 0]] > 0) & (z <= target_depth * 1.03) & ~edge
+    if not visible.any():
+        return 0, float("nan"), float("nan"), float("nan")
     depth_ok = np.abs(z - target_depth)[visible] <= 0.01 * target_depth[visible]
     instance_ok = source_instance[visible] == instance[j][pixel[visible, 1], pixel[visible, 0]]
     semantic_ok = source_semantic[visible] == semantic[j][pixel[visible, 1], pixel[visible, 0]]
@@ -110,11 +125,13 @@ def test_views_agree_on_depth_and_instances(scene_on_disk):
 
 
 def test_a_wrong_pose_breaks_consistency(scene_on_disk):
-    """The check above can fail: shifting one camera by 10 cm makes the views disagree."""
+    """The check above can fail: shifting one camera by 5 cm makes the views disagree."""
     _, folder = scene_on_disk
     sample = folder.read()
-    sample["camera_poses"][1, :3, 3] += 0.1
-    _, depth_ok, _, _ = reprojection_stats(sample, 0, 1)
+    _, depth_ok, _, _ = reprojection_stats(sample, 2, 3)
+    assert depth_ok >= 0.99
+    sample["camera_poses"][3, :3, 3] += 0.05  # move one camera by 5 cm
+    _, depth_ok, _, _ = reprojection_stats(sample, 2, 3)
     assert depth_ok < 0.9
 
 
@@ -160,7 +177,10 @@ def test_mesh_vertex_labels_match_rendered_labels(scene_on_disk):
         idx = np.flatnonzero(inside)
         px, py = pixel[idx, 0], pixel[idx, 1]
         edge = boundary_mask(depth, semantic, instance)[py, px]
-        visible = (np.abs(z[idx] - depth[py, px]) <= 0.01 * depth[py, px]) & ~edge
+        surface = 1.0 / np.maximum(inverse_depth_at(depth, uv[idx]), 1e-9)
+        # visible: on the surface seen at that pixel, within 6 mm (hidden faces touching it, like a
+        # shelf back against a wall or the floor under a 1 cm rug, are farther than that)
+        visible = (np.abs(z[idx] - surface) <= np.minimum(0.005 * surface, 0.006)) & ~edge
         idx, px, py = idx[visible], px[visible], py[visible]
         agree_semantic += int((mesh.semantic[idx] == semantic[py, px]).sum())
         agree_instance += int((mesh.instance[idx] == instance[py, px]).sum())

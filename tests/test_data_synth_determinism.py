@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from pano3d.cli.main import main
-from pano3d.data.synth.batch import SynthJob, generate_dataset
 from pano3d.data.synth.generate import generate_scene
+from pano3d.data.synth.writer import generate_dataset
 
 
 def folder_bytes(folder: Path) -> dict[str, bytes]:
@@ -35,18 +35,21 @@ def test_cli_twice_gives_identical_bytes(tmp_path):
 
 
 def test_rewrite_replaces_folder_atomically(tmp_path):
-    job = SynthJob(out=str(tmp_path), seed=1, frames=2, size=(16, 12), mesh=False)
-    generate_dataset(job, 1, progress=False)
+    def run():
+        generate_dataset(tmp_path, scenes=1, frames=2, size=(16, 12), seed=1, mesh=False, progress=False)
+
+    run()
     (tmp_path / "scene_0000" / "stale.txt").write_text("old")
-    generate_dataset(job, 1, progress=False)
+    run()
     assert not (tmp_path / "scene_0000" / "stale.txt").exists()
     assert [p.name for p in tmp_path.iterdir()] == ["scene_0000"]  # no temporary folders left
 
 
 @pytest.mark.slow
 def test_parallel_workers_give_the_same_bytes(tmp_path):
-    serial = SynthJob(out=str(tmp_path / "serial"), seed=2, frames=2, size=(24, 16), mesh=False)
-    parallel = SynthJob(out=str(tmp_path / "parallel"), seed=2, frames=2, size=(24, 16), mesh=False)
-    generate_dataset(serial, 2, workers=1, progress=False)
-    generate_dataset(parallel, 2, workers=2, progress=False)
+    for name, workers in (("serial", 1), ("parallel", 2)):
+        out = tmp_path / name
+        generate_dataset(
+            out, scenes=2, frames=2, size=(24, 16), seed=2, workers=workers, mesh=False, progress=False
+        )
     assert folder_bytes(tmp_path / "serial") == folder_bytes(tmp_path / "parallel")

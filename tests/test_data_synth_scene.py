@@ -100,3 +100,22 @@ def test_scene_seed_and_size_parsing():
     for bad in ("64", "x48", "64x", "-1x4", "64*48", "2x2"):
         with pytest.raises(UserError):
             parse_size(bad)
+
+
+def test_class_is_not_recoverable_from_colour(layouts):
+    """A nearest-centroid classifier from an instance's mean albedo to its class does poorly."""
+    colours, labels = [], []
+    for scene in layouts:
+        for obj in scene.objects:
+            faces = scene.face_instance == obj.instance_id
+            materials = scene.face_material[faces]
+            table = scene.materials
+            colours.append(0.5 * (table.color_a[materials] + table.color_b[materials]).mean(axis=0))
+            labels.append(class_id(obj.class_name))
+    colours, labels = np.array(colours), np.array(labels)
+    classes = np.unique(labels)
+    centroids = np.array([colours[labels == c].mean(axis=0) for c in classes])
+    predicted = classes[np.argmin(np.linalg.norm(colours[:, None] - centroids[None], axis=2), axis=1)]
+    majority = np.bincount(labels).max() / len(labels)
+    assert len(classes) >= 8
+    assert (predicted == labels).mean() < max(0.5, majority + 0.2)

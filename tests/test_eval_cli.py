@@ -5,9 +5,11 @@ import pytest
 from PIL import Image
 
 from pano3d.cli.main import main
+from pano3d.errors import UserError
 from pano3d.eval.dataset_io import read_prediction, read_scene
 from pano3d.eval.protocols import IggtOptions, UniteOptions, iggt_scene, pq_scene, unite_scene
 from pano3d.eval.report import build_report
+from pano3d.eval.scene import ScenePrediction, lift_depth
 from test_eval_protocols import make_plane_scene, perfect_prediction
 
 
@@ -104,6 +106,8 @@ def test_cli_equals_library_and_shards_merge_exactly(dataset, tmp_path):
     assert report["num_scenes"] == 3
     agg = report["aggregate"]
     assert agg["unite"]["instance_agnostic"]["ap50"] > 0.9 and agg["pq"]["pq"] < 1.0
+    aware = agg["unite"]["instance_class_aware"]
+    assert set(aware["classes"]) == {"chair", "table"} and aware["ap50"] > 0.9  # stuff queries are not scored
     scene0 = report["scenes"]["scene0"]["metrics"]
     assert scene0["iggt"]["depth_abs_rel"] == pytest.approx(0.0, abs=1e-3) and scene0["pq"]["pq"] == 1.0
     assert scene0["iggt"]["miou2d"] == 1.0 and scene0["unite"]["miou3d"] > 0.8
@@ -178,3 +182,42 @@ def test_cli_errors(dataset, tmp_path, capsys):
     bad.write_text("{}")
     assert "not a pano3d eval report" in _error(["--merge", str(bad), "-o", str(tmp_path / "o.json")], capsys)
     assert "--gt DIR" in _error(["scannet-instance", "--pred", pred], capsys)
+
+
+def test_scannet_like_layout_with_class_set_shared_intrinsics_and_missing_pose(tmp_path):
+    gt = make_plane_scene(frames=3, name="scene0000_00")
+    folder = write_scene(tmp_path, gt)
+    for frame in gt.frame_names:
+        (folder / "intrinsic" / f"{frame}.txt").unlink()
+    k4 = np.eye(4)
+    k4[:3, :3] = gt.intrinsics[0]
+    np.savetxt(folder / "intrinsic" / "intrinsic_depth.txt", k4)
+    np.savetxt(folder / "pose" / "1.txt", np.full((4, 4), -np.inf))  # ScanNet's marker for a lost pose
+    (folder / "meta.json").write_text(json.dumps({"class_set": "nyu40"}))
+    scene = read_scene(folder)
+    assert scene.class_ids[0] == 1 and len(scene.class_ids) == 40
+    # nyu40 ids start at 1: disk labels are read as class ids (our disk values id + 1 -> 1..4)
+    np.testing.assert_array_equal(scene.semantic, gt.semantic + 1)
+    pred = ScenePrediction(semantic=scene.semantic, points=lift_depth(gt.depth, gt.intrinsics, gt.poses))
+    stats = iggt_scene(scene, pred)
+    assert np.sum(stats["voxel"]["tp"]) > 0 and not stats["alignment"]["degenerate"]
+    override = read_scene(folder, "synth")
+    assert override.class_names[0] == "wall"
+    np.testing.assert_array_equal(override.semantic, gt.semantic)  # synth ids start at 0: disk = id + 1
+
+
+def test_prediction_frame_errors(tmp_path):
+    gt = make_plane_scene(frames=3)
+    path = tmp_path / "predictions.npz"
+    np.savez(path, semantic=np.zeros((2, 24, 32), np.int32))
+    with pytest.raises(UserError, match="2 frames but scene plane has 3"):
+        read_prediction(path, gt)
+    np.savez(path, semantic=np.zeros((1, 24, 32), np.int32), frame_names=np.array(["7"]))
+    with pytest.raises(UserError, match="not frames of scene"):
+        read_prediction(path, gt)
+    np.savez(path, semantic=np.zeros((1, 24, 32), np.int32), frame_indices=np.array([5]))
+    with pytest.raises(UserError, match="outside"):
+        read_prediction(path, gt)
+    path.write_bytes(b"not a zip")
+    with pytest.raises(UserError, match="cannot read"):
+        read_prediction(path, gt)

@@ -58,7 +58,7 @@ def test_percentile_cut_drops_far_gt():
     assert per_view_depth_metrics(gt, pred).inlier_103 < 100.0
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True)
 @given(st.integers(0, 2**31 - 1), st.floats(0.01, 100.0))
 def test_property_bounds_and_scale_invariance(seed, scale):
     rng = np.random.default_rng(seed)

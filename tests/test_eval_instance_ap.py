@@ -181,7 +181,7 @@ def test_class_agnostic_relabel_handles_many_instances():
     assert list(labels) == [1, 1]
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True)
 @given(st.integers(min_value=1, max_value=6), st.integers(min_value=0, max_value=2**31 - 1))
 def test_property_random_instances_bounds_and_perfect(num_instances, seed):
     rng = np.random.default_rng(seed)

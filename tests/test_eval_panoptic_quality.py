@@ -74,7 +74,7 @@ def test_empty_prediction_and_empty_gt():
     assert math.isnan(everything_ignored.pq)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(st.integers(0, 2**31 - 1))
 def test_property_bounds(seed):
     rng = np.random.default_rng(seed)

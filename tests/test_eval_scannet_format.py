@@ -1,6 +1,7 @@
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from pano3d.cli.main import main
@@ -190,3 +191,31 @@ def test_nan_is_written_as_null(fixture_copy, tmp_path, capsys):
     )
     text = out_file.read_text()
     assert "NaN" not in text and json.loads(text)["instance"]["classes"]["bed"]["ap"] is None
+
+
+def test_scannet200_drop_in_with_classes_option(tmp_path, capsys):
+    gt_dir, pred_dir = tmp_path / "gt", tmp_path / "pred"
+    (pred_dir / "pred_mask").mkdir(parents=True)
+    gt_dir.mkdir()
+    gt = np.zeros(600, np.int64)
+    gt[:200] = 2 * 1000 + 1  # ScanNet200 id 2 = chair
+    gt[200:450] = 1191 * 1000 + 2  # the largest ScanNet200 id
+    gt[450:] = 1 * 1000  # wall: not an instance class
+    np.savetxt(gt_dir / "scene0.txt", gt, fmt="%d")
+    lines = []
+    for k, (label, ids) in enumerate(((2, 2001), (1191, 1191002))):
+        np.savetxt(pred_dir / "pred_mask" / f"scene0_{k}.txt", (gt == ids).astype(int), fmt="%d")
+        lines.append(f"pred_mask/scene0_{k}.txt {label} 0.9")
+    (pred_dir / "scene0.txt").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "o.json"
+    args = ["--gt", str(gt_dir), "--pred", str(pred_dir), "--classes", "scannet200", "-o", str(out)]
+    assert main(["eval", "scannet-instance", *args]) == 0
+    result = json.loads(out.read_text())["instance"]
+    assert len(result["classes"]) == 198 and abs(result["all_ap"] - 1.0) < 1e-12
+    assert result["classes"]["chair"]["ap"] is not None and result["classes"]["table"]["ap"] is None
+    np.savetxt(gt_dir / "scene0.txt", gt // 1000, fmt="%d")  # semantic GT: one class id per vertex
+    np.savetxt(pred_dir / "scene0.txt", gt // 1000, fmt="%d")  # perfect semantic prediction
+    assert main(["eval", "scannet-semantic", *args]) == 0
+    semantic = json.loads(out.read_text())["semantic"]
+    assert semantic["miou"] == 1.0 and len(semantic["classes"]) == 200
+    capsys.readouterr()

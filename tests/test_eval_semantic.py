@@ -81,7 +81,7 @@ def test_labels_to_index_unsorted_ids():
     np.testing.assert_array_equal(labels_to_index(np.array([1]), ()), [-1])
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(st.integers(1, 6), st.integers(0, 2**31 - 1))
 def test_property_bounds_perfect_and_counts(num_classes, seed):
     rng = np.random.default_rng(seed)

@@ -37,9 +37,10 @@ def test_occupancy_and_class_must_both_agree():
 
 def test_majority_vote_ignore_labels_and_filters():
     points = np.array([[0.01, 0.01, 0.01], [0.02, 0.02, 0.02], [0.03, 0.03, 0.03], [0.5, 0.5, 0.5]])
-    votes = voxelize_labels(points[:3], np.array([1, 1, 0]), 2, 0.1)
-    assert votes == {(0, 0, 0): 1}
-    assert voxelize_labels(points[:3], np.array([0, 1, 1]), 2, 0.1, min_points=4) == {}
+    keys, classes = voxelize_labels(points[:3], np.array([1, 1, 0]), 0.1)
+    assert keys.tolist() == [[0, 0, 0]] and classes.tolist() == [1]
+    assert voxelize_labels(points[:2], np.array([2, 0]), 0.1)[1].tolist() == [0]  # tie -> smallest class
+    assert len(voxelize_labels(points[:3], np.array([0, 1, 1]), 0.1, min_points=4)[0]) == 0
     gt_labels = np.array([1, 1, 1, -1])  # the last GT point is ignored
     confidence = np.array([1.0, 1.0, 1.0, 0.1])
     counts = voxel_counts(points, gt_labels, points, np.array([1, 1, 1, 0]), (0, 1), 0.1, confidence, 0.5)
@@ -66,7 +67,7 @@ def test_counts_add_over_scenes():
     assert total.miou() == pytest.approx((3 / 5 + 1 / 3) / 2)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(st.integers(0, 2**31 - 1))
 def test_property_bounds_and_symmetry(seed):
     rng = np.random.default_rng(seed)

@@ -48,3 +48,13 @@ def test_point_cloud_drops_non_finite_points():
     cloud = point_cloud(pred, 1.5)
     assert np.isfinite(cloud.xyz).all()
     assert 10 * pred.images.shape[2] + 10 not in set(cloud.source_index.tolist())
+
+
+def test_viridis_end_points():
+    from pano3d.export.colors import confidence_colors, viridis
+
+    np.testing.assert_array_equal(
+        viridis(np.array([0.0, 1.0, 2.0])), [[68, 1, 84], [253, 231, 37], [253, 231, 37]]
+    )
+    colors = confidence_colors(np.array([1.0, 2.0, 4.0, 8.0]))
+    assert (colors[0] == [68, 1, 84]).all() and (colors[-1] == [253, 231, 37]).all()

@@ -3,6 +3,7 @@ import pytest
 
 import pano3d.export.writer as writer
 from export_support import FRAMES, make_prediction
+from pano3d.errors import UserError
 from pano3d.export.writer import ExportOptions, write_outputs
 from pano3d.inference.prediction import Prediction
 
@@ -61,3 +62,44 @@ def test_voxel_option_shrinks_the_cloud(tmp_path):
     coarse = writer.exported_point_cloud(pred, ExportOptions(voxel_size=0.2))
     assert 0 < len(coarse) < len(full) / 4
     assert set(np.unique(coarse.instance)) <= set(np.unique(full.instance))
+
+
+def test_min_confidence_of_the_prediction_is_the_export_default(tmp_path):
+    pred = make_prediction()
+    pred.min_confidence = 3.2  # the synthetic confidences are uniform in [3, 3.5]
+    write_outputs(
+        pred, tmp_path / "a", ExportOptions(glb=False, colmap=False, viewer=False, label_images=False)
+    )
+    expected = int((pred.confidence >= 3.2).sum())
+    assert f"element vertex {expected}\n".encode() in (tmp_path / "a" / "points.ply").read_bytes()[:400]
+    assert Prediction.load(tmp_path / "a").min_confidence == pytest.approx(3.2)
+    options = ExportOptions(min_confidence=1.0, glb=False, colmap=False, viewer=False, label_images=False)
+    write_outputs(pred, tmp_path / "b", options)
+    assert (
+        f"element vertex {pred.confidence.size}\n".encode()
+        in (tmp_path / "b" / "points.ply").read_bytes()[:400]
+    )
+
+
+def test_empty_point_cloud_and_no_segments_still_write_everything(tmp_path):
+    pred = make_prediction()
+    pred.instance[:] = 0
+    pred.segments = []
+    out = write_outputs(pred, tmp_path / "out", ExportOptions(min_confidence=1e9))
+    assert {p.name for p in out.iterdir()} == EXPECTED_TOP
+    assert b"element vertex 0\n" in (out / "points.ply").read_bytes()[:300]
+    assert '"count": 0' in (out / "viewer.html").read_text()
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        ExportOptions(voxel_size=-1.0),
+        ExportOptions(viewer_max_points=0),
+        ExportOptions(query_texts=["a", "b"], query_text_embeddings=np.ones((1, 8))),
+    ],
+)
+def test_bad_options_are_user_errors_and_write_nothing(tmp_path, options):
+    with pytest.raises(UserError):
+        write_outputs(make_prediction(), tmp_path / "out", options)
+    assert not (tmp_path / "out").exists()

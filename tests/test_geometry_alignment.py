@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 from pano3d.geometry.alignment import Sim3, umeyama_alignment
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True)
 @given(st.integers(0, 2**31 - 1), st.floats(0.05, 20.0))
 def test_recovers_a_random_similarity(seed, scale):
     rng = np.random.default_rng(seed)

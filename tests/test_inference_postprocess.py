@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -65,7 +67,8 @@ def test_semantic_and_instances_on_hand_made_logits():
     assert (inst[1, :3, 4:] == chair_b.id).all() and (inst[0, :3, 4:] == 0).all()
     assert chair_a.pixel_count == 24 and chair_b.pixel_count == 12 and wall.pixel_count == 48
     assert sorted(s.id for s in result.segments) == [1, 2, 3]
-    assert result.query_scores[4] == 0 and result.query_scores[5] == 0
+    assert result.query_scores[4] < 1e-6  # "no object" query: tiny class probability
+    assert 0.9 < result.query_scores[5] < result.query_scores[0]  # scored, but lost the overlap
     assert result.query_scores[0] > 0.99
 
 
@@ -176,3 +179,21 @@ def test_build_prediction_fills_every_field():
     assert pred.notes == ["no resize"] and pred.has_queries
     with pytest.raises(ValueError):
         build_prediction(outputs, images, ["a"], CLASSES, IS_THING)
+    dense = build_prediction(
+        replace(outputs, query_embeddings=None, logit_scale=None), images, ["a", "b"], CLASSES, IS_THING
+    )
+    assert not dense.has_queries and dense.query_mask_logits.shape == (6, n, h, w)
+    assert "query_embeddings" not in dense.to_npz_arrays() and "query_class_logits" in dense.to_npz_arrays()
+
+
+def test_device_option_gives_the_same_labels():
+    logits, masks = _scene()
+    reference = segment_queries(logits, masks, (6, 8), CLASSES, IS_THING)
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    for device in devices:
+        result = segment_queries(
+            logits, masks.half(), (6, 8), CLASSES, IS_THING, PostprocessConfig(device=device)
+        )
+        np.testing.assert_array_equal(result.semantic, reference.semantic)
+        np.testing.assert_array_equal(result.instance, reference.instance)
+        assert [s.query_indices for s in result.segments] == [s.query_indices for s in reference.segments]

@@ -69,3 +69,31 @@ def test_shape_validation():
     pred = make_prediction()
     with pytest.raises(ValueError, match="semantic"):
         Prediction(**{**pred.__dict__, "semantic": pred.semantic[:, :-1]})
+
+
+def test_predictions_npz_is_read_by_the_evaluation_code(tmp_path):
+    from pano3d.eval.dataset_io import read_prediction
+    from pano3d.eval.scene import SceneGroundTruth
+
+    pred = make_prediction()
+    pred.save(tmp_path / "out")
+    depth = np.einsum("nij,nhwj->nhwi", np.linalg.inv(pred.camera_poses)[:, :3, :3], pred.points)[..., 2]
+    depth += np.linalg.inv(pred.camera_poses)[:, None, None, 2, 3]
+    gt = SceneGroundTruth(
+        name="scene",
+        depth=depth,
+        intrinsics=pred.intrinsics,
+        poses=pred.camera_poses,
+        semantic=pred.semantic,
+        instance=pred.instance,
+        class_ids=(0, 1, 2),
+        class_names=tuple(pred.class_names),
+        thing_ids=(1, 2),
+        frame_names=tuple(f"frame_{i:03d}" for i in range(FRAMES)),
+    )
+    scene_pred, frames = read_prediction(tmp_path / "out" / "predictions.npz", gt)
+    np.testing.assert_array_equal(frames, np.arange(FRAMES))
+    np.testing.assert_array_equal(scene_pred.semantic, pred.semantic)
+    np.testing.assert_array_equal(scene_pred.instance, pred.instance)
+    np.testing.assert_allclose(scene_pred.depth, depth, rtol=1e-4)
+    assert scene_pred.mask_probs.shape == pred.query_mask_logits.shape

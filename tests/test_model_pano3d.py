@@ -182,6 +182,7 @@ def test_freeze_flags():
     assert all(p.requires_grad for p in model.head.parameters())
     model.set_trainable(encoder=False, decoder=False)
     assert not any(p.requires_grad for p in model.backbone.parameters())
+    assert model.config.freeze_encoder and model.config.freeze_decoder
     config = pano3d_preset("tiny")
     config.freeze_decoder = True
     frozen = Pano3D(config, backbone=FakeBackbone(*config.feature_dims()))

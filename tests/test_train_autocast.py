@@ -39,3 +39,9 @@ def test_bf16_on_cpu_when_supported():
     with precision.autocast():
         out = torch.ones(2, 2) @ torch.ones(2, 2)
     assert out.dtype == torch.bfloat16
+
+
+def test_cuda_probe_respects_is_bf16_supported(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
+    assert probe_bf16(torch.device("cuda")) is False
+    assert resolve_precision("auto", torch.device("cuda")).name == "fp32"

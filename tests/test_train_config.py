@@ -43,22 +43,30 @@ def test_task_options_are_validated_by_the_task():
         apply_overrides(TrainConfig(), ["task.name=other"])
 
 
-@pytest.mark.parametrize(
-    "name", ["synth_small_stage1", "synth_small_stage2", "paper_must3r_scannet", "paper_pi3_scannetpp"]
-)
+RECIPES = ["synth_small_stage1", "synth_small_stage2", "paper_must3r_scannet", "paper_pi3_scannetpp"]
+
+
+@pytest.mark.parametrize("name", RECIPES)
 def test_pano3d_recipes_are_valid_train_configs(name):
     cfg = load_config(TrainConfig, CONFIGS / f"{name}.yaml")
     assert cfg.task.name == "pano3d" and cfg.optim.grad_clip == 1.0
     if name.startswith("paper"):
         assert cfg.schedule.warmup_steps == 3000 and cfg.data.batch_size == 1
         assert cfg.optim.groups["segmentation"].weight_decay == 0.05
-        assert cfg.task.options["data"]["real"]["num_frames"] == 15
 
 
-def test_real_data_section_of_paper_recipes_is_a_valid_real_data_config():
+@pytest.mark.parametrize("name", RECIPES)
+def test_recipe_task_options_fit_the_pano3d_task_config(name):
+    try:
+        from pano3d.train.pano3d_task import Pano3DTaskConfig
+    except ImportError as exc:  # the Pano3D task is written by another engineer
+        pytest.skip(f"pano3d task not importable: {exc}")
     from pano3d.data.real import RealDataConfig
 
-    for name in ("paper_must3r_scannet", "paper_pi3_scannetpp"):
-        cfg = load_config(TrainConfig, CONFIGS / f"{name}.yaml")
-        real = from_dict(RealDataConfig, cfg.task.options["data"]["real"], prefix="task.options.data.real")
-        assert real.num_frames == 15 and real.max_stride == 4
+    options = dict(load_config(TrainConfig, CONFIGS / f"{name}.yaml").task.options)
+    options.pop("init_from", None)  # names a run / weights folder that exists only after training
+    real = options.pop("real_data", None)  # proposed option: real datasets (pano3d.data.real)
+    from_dict(Pano3DTaskConfig, options, prefix="task.options")
+    if name.startswith("paper"):
+        real = from_dict(RealDataConfig, real, prefix="task.options.real_data")
+        assert real.num_frames == 15 and real.max_stride == 4 and real.min_stride == 1

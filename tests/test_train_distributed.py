@@ -87,3 +87,23 @@ def test_two_process_run_matches_one_process_with_the_same_global_batch(tmp_path
     resumed = load_weights(resumed_dir / "model.safetensors")
     for name in got:
         assert torch.equal(resumed[name], got[name]), name
+
+
+def test_device_resolution(monkeypatch):
+    from pano3d.errors import UserError
+    from pano3d.train.distributed import init_distributed, resolve_device
+
+    assert resolve_device("cpu", 3) == torch.device("cpu")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert resolve_device("auto", 1) == torch.device("cuda:1")
+    assert resolve_device("cuda", 2) == torch.device("cuda:2")
+    assert resolve_device("cuda:0", 2) == torch.device("cuda:0")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto", 1) == torch.device("cpu")
+    with pytest.raises(UserError, match="CUDA is not available"):
+        resolve_device("cuda", 0)
+    for key in ("WORLD_SIZE", "RANK", "LOCAL_RANK"):
+        monkeypatch.delenv(key, raising=False)
+    ctx = init_distributed("cpu")
+    assert (ctx.rank, ctx.world_size, ctx.is_main, ctx.enabled, ctx.owns_group) == (0, 1, True, False, False)
+    assert ctx.mean_scalars({"a": 1.5}) == {"a": 1.5}

@@ -49,7 +49,8 @@ def test_tensorboard_scalars_when_available(tmp_path, monkeypatch):
         def close(self):
             calls.append(("close",))
 
-    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", types.SimpleNamespace(SummaryWriter=FakeWriter))
+    fake_module = types.SimpleNamespace(SummaryWriter=FakeWriter)
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", fake_module)
     logger = RunLogger(tmp_path, enabled=True, total_steps=5, start_step=2, progress=False)
     assert logger.has_tensorboard
     logger.log("train", 3, {"loss": 0.5, "event": "text is not a scalar"})

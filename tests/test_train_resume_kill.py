@@ -1,4 +1,5 @@
-"""Kill a `pano3d train` process with SIGKILL mid-run, resume it, compare with an unbroken run."""
+"""Stop a `pano3d train` process mid-run (SIGKILL: no warning; SIGTERM: graceful stop with a
+checkpoint), resume it, compare with an unbroken run."""
 
 import os
 import random
@@ -25,9 +26,12 @@ def wait_for_checkpoint(run_dir, process, timeout=60.0):
         time.sleep(0.02)
 
 
-@pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs SIGKILL")
-def test_sigkill_then_resume_equals_uninterrupted_run_bit_for_bit(tmp_path):
-    overrides = {"steps": 120, "checkpoint": {"every": 15, "keep_last": 2}, "eval_every": 25}
+@pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs POSIX signals")
+@pytest.mark.parametrize("signal_name, workers", [("SIGKILL", 0), ("SIGTERM", 1)])
+def test_stop_then_resume_equals_uninterrupted_run_bit_for_bit(tmp_path, signal_name, workers):
+    stop_signal = getattr(signal, signal_name)
+    overrides = {"steps": 120, "checkpoint": {"every": 15, "keep_last": 2}, "eval_every": 25,
+                 "data": {"batch_size": 8, "num_workers": workers}}
     cfg = toy_config(tmp_path / "killed", **overrides)
     slow_options = {**cfg.task.options, "step_sleep_s": 0.01}  # ~1.5 s of training to kill into
     config_path = write_config(cfg, tmp_path / "killed.yaml")
@@ -38,16 +42,21 @@ def test_sigkill_then_resume_equals_uninterrupted_run_bit_for_bit(tmp_path):
     try:
         wait_for_checkpoint(tmp_path / "killed", process)
         time.sleep(random.Random(7).uniform(0.0, 0.3))
-        os.kill(process.pid, signal.SIGKILL)
+        os.kill(process.pid, stop_signal)
         process.wait(timeout=30)
     finally:
         if process.poll() is None:
             process.kill()
             process.wait()
-    assert process.returncode == -signal.SIGKILL
-    assert not (tmp_path / "killed" / "model.safetensors").exists(), "run finished before the kill"
+    assert not (tmp_path / "killed" / "model.safetensors").exists(), "run finished before the signal"
     killed_at = checkpoint_dirs(tmp_path / "killed")[-1].name
     assert killed_at != "step-00000120"
+    if signal_name == "SIGKILL":
+        assert process.returncode == -signal.SIGKILL
+    else:  # finished its step, wrote a checkpoint there, exited 128 + 15
+        assert process.returncode == 143, process.stderr.read()
+        stopped_at = int(killed_at.split("-")[1])
+        assert f"stopped by SIGTERM at step {stopped_at}" in process.stderr.read()
 
     resumed = run_cli("train", str(config_path), "--resume")
     assert resumed.returncode == 0, resumed.stderr

@@ -94,3 +94,14 @@ def test_restores_global_torch_settings(tmp_path):
     Trainer(toy_config(tmp_path / "r", steps=5, threads=1)).fit()
     assert torch.get_num_threads() == threads
     assert not torch.are_deterministic_algorithms_enabled()
+
+
+def test_bf16_autocast_run_when_supported_else_fp32(tmp_path):
+    from pano3d.train.autocast import probe_bf16
+
+    result = Trainer(toy_config(tmp_path / "r", steps=6, precision="auto")).fit()
+    assert result.precision == ("bf16" if probe_bf16(torch.device("cpu")) else "fp32")
+    start = next(r for r in read_log(tmp_path / "r" / "log.jsonl") if r["kind"] == "info")
+    assert start["precision"] == result.precision
+    weights = load_weights(result.export_path)
+    assert all(t.dtype == torch.float32 and torch.isfinite(t).all() for t in weights.values())  # fp32 master

@@ -1,3 +1,4 @@
+import importlib.util
 import os
 import re
 from pathlib import Path
@@ -38,10 +39,16 @@ def test_script_json_has_no_markup_characters():
 
 
 def _chromium_or_skip():
+    """A started headless Chromium; skips when it (or websocket-client) is missing, except under CI."""
+    missing = None
     if not Path("/usr/bin/chromium").exists():
+        missing = "/usr/bin/chromium not installed (apt-get install chromium)"
+    elif importlib.util.find_spec("websocket") is None:
+        missing = "websocket-client not installed (pip install websocket-client)"
+    if missing:
         if os.environ.get("CI"):
-            pytest.fail("/usr/bin/chromium is missing; CI must install the Debian package 'chromium'")
-        pytest.skip("/usr/bin/chromium not installed (apt-get install chromium) - the viewer is not tested")
+            pytest.fail(f"{missing}; CI must provide it for the viewer test")
+        pytest.skip(f"{missing} - the viewer is not tested in a browser")
     from chromium_support import Chromium
 
     return Chromium()
@@ -98,6 +105,14 @@ def test_viewer_renders_offline_in_headless_chromium(tmp_path):
         assert requests, "Network.requestWillBeSent never fired: the network log is not working"
         offline = [u for u in requests if u != url and not u.startswith(("data:", "blob:"))]
         assert offline == []
+        assert browser.problems() == []
+        # a page without any point (everything below the confidence threshold) loads cleanly too
+        empty_path = tmp_path / "empty.html"
+        pred = make_prediction()
+        empty_path.write_text(viewer_html(pred, point_cloud(pred, 1e9)), encoding="utf-8")
+        browser.open(empty_path.as_uri())
+        assert browser.evaluate("document.getElementById('stats').textContent").startswith("0 points")
+        browser.evaluate("(window.pano3dSetMode('confidence'), window.pano3dSetMode('instance'), 1)")
         assert browser.problems() == []
 
 

@@ -3,8 +3,8 @@
     pano3d eval --data DIR (--pred DIR | --model M) [--protocol unite|iggt|pq|all] [-o metrics.json]
                 [--shard I/N] [--classes NAME|FILE] [--frames all|linspace|uniform200_first20]
     pano3d eval --merge SHARD.json [SHARD.json ...] -o OUT.json
-    pano3d eval scannet-instance --gt DIR --pred DIR [--class-agnostic] [-o FILE.json]
-    pano3d eval scannet-semantic --gt DIR --pred DIR [-o FILE.json]
+    pano3d eval scannet-instance --gt DIR --pred DIR [--class-agnostic] [--classes scannet200] [-o FILE.json]
+    pano3d eval scannet-semantic --gt DIR --pred DIR [--classes scannet200] [-o FILE.json]
 Formats and definitions: docs/evaluation.md.
 """
 
@@ -36,7 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gt", type=Path, help="official GT folder (scannet-instance / scannet-semantic)")
     parser.add_argument("--class-agnostic", action="store_true", help="scannet-instance: class-agnostic AP")
     parser.add_argument("--protocol", choices=("unite", "iggt", "pq", "all"), default="all")
-    parser.add_argument("--classes", help="class set name or class file overriding each scene's meta.json")
+    parser.add_argument(
+        "--classes",
+        help="class set name or file: overrides each scene's meta.json; drop-in default scannet20",
+    )
     parser.add_argument("--frames", choices=("all", "linspace", "uniform200_first20"), default="all",
                         help="subset of the predicted frames to evaluate (default all)")  # fmt: skip
     parser.add_argument(
@@ -83,16 +86,21 @@ def _emit(data: dict, table: str, args: argparse.Namespace) -> int:
 
 
 def _run_drop_in(args: argparse.Namespace) -> int:
+    from pano3d.classes import load_class_set
+    from pano3d.eval.instance_ap import InstanceEvalSpec
     from pano3d.eval.scannet_format import evaluate_instance_folders, evaluate_semantic_folders
 
     if args.gt is None or args.pred is None:
         raise UserError(f"'pano3d eval {args.mode}' needs --gt DIR and --pred DIR")
+    classes = load_class_set(args.classes) if args.classes else load_class_set("scannet20")
     if args.mode == "scannet-instance":
-        data, table = evaluate_instance_folders(args.gt, args.pred, class_agnostic=args.class_agnostic)
+        names = tuple(classes.name_of(i) for i in classes.thing_ids)
+        spec = InstanceEvalSpec(classes.thing_ids, names, min_region_size=args.min_region_size)
+        data, table = evaluate_instance_folders(args.gt, args.pred, args.class_agnostic, spec)
     else:
         if args.class_agnostic:
             raise UserError("--class-agnostic applies to scannet-instance only")
-        data, table = evaluate_semantic_folders(args.gt, args.pred)
+        data, table = evaluate_semantic_folders(args.gt, args.pred, classes.ids, classes.names)
     return _emit(data, table, args)
 
 

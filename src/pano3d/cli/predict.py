@@ -81,9 +81,10 @@ def load_model(name: str, device: str):
 
 def print_summary(prediction, out: Path, seconds: float) -> None:
     things = sum(1 for s in prediction.segments if s.is_thing)
+    kept = int((prediction.confidence >= prediction.min_confidence).sum())
     rows = [
         ("frames", f"{prediction.num_frames} at {prediction.images.shape[2]}x{prediction.images.shape[1]}"),
-        ("points", f"{int((prediction.confidence >= 0).sum()):,}"),
+        ("points", f"{kept:,} (confidence >= {prediction.min_confidence:g})"),
         ("segments", f"{len(prediction.segments)} ({things} instances)"),
         ("time", f"{seconds:.1f} s"),
         ("output", str(out)),

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from pano3d.data.synth.batch import SynthJob, generate_dataset
 from pano3d.data.synth.generate import parse_size
-from pano3d.errors import UserError
+from pano3d.data.synth.writer import generate_dataset
 
 HELP = "generate procedural indoor scenes (RGB, depth, poses, semantic + instance labels, mesh)"
 
@@ -28,16 +27,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.frames < 1:
-        raise UserError(f"--frames must be >= 1, got {args.frames}")
-    job = SynthJob(
-        out=args.out,
-        seed=args.seed,
+    names = generate_dataset(
+        args.out,
+        scenes=args.scenes,
         frames=args.frames,
         size=parse_size(args.size),
+        seed=args.seed,
+        workers=args.workers,
         image_format=args.format,
         mesh=not args.no_mesh,
+        progress=not args.quiet,
     )
-    names = generate_dataset(job, args.scenes, args.workers, progress=not args.quiet)
     print(f"wrote {len(names)} scene(s) to {args.out}")
     return 0

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
 HELP = "train a model from a YAML recipe (resumable; torchrun for several processes)"
 
@@ -54,7 +55,14 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"run_dir={args.run_dir}")
     if overrides:
         cfg = apply_overrides(cfg, overrides)
-    result = Trainer(cfg, resume=args.resume).fit()
+    from pano3d.train.stop import TrainingStopped
+
+    try:
+        result = Trainer(cfg, resume=args.resume).fit()
+    except TrainingStopped as stopped:
+        if int(os.environ.get("RANK", "0")) == 0:
+            sys.stderr.write(f"pano3d train: {stopped}\n")
+        return 128 + (15 if stopped.signal_name == "SIGTERM" else 2)
     if result.export_path is not None and int(os.environ.get("RANK", "0")) == 0:
         metrics = ", ".join(f"{k} {v:.4g}" for k, v in result.eval_metrics.items())
         print(f"trained {result.state.step} steps ({result.precision}); model: {result.export_path}"

@@ -19,6 +19,7 @@ from pano3d.data.reader import SceneFolder, list_scene_folders
 from pano3d.data.sample import collate
 from pano3d.data.sampler import SequenceSamplerConfig, sample_sequence
 from pano3d.data.transforms import TransformConfig, apply_transforms
+from pano3d.errors import UserError
 
 __all__ = ["SceneSource", "SequenceDataset", "collate"]
 
@@ -51,7 +52,12 @@ class SequenceDataset(torch.utils.data.Dataset):
     @classmethod
     def from_folder(cls, root: str | Path, **kwargs) -> SequenceDataset:
         """All scene folders (written by `pano3d synth`) directly under `root`."""
-        return cls([SceneFolder(p) for p in list_scene_folders(root)], **kwargs)
+        folders = list_scene_folders(root)
+        if not folders:
+            raise UserError(
+                f"{root} holds no scene folders (sub-folders with a meta.json); run 'pano3d synth {root}'"
+            )
+        return cls([SceneFolder(p) for p in folders], **kwargs)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)

@@ -76,6 +76,9 @@ class SceneFolder:
         if len(self.class_names) != len(self.thing_classes):
             raise UserError(f"{meta_path}: 'class_names' and 'thing_classes' differ in length")
         self.instance_classes = {int(e["id"]): int(e["class_id"]) for e in self.meta["instances"]}
+        self._instance_lookup = np.full(max(self.instance_classes, default=0) + 1, -1, dtype=np.int64)
+        for instance_id, class_index in self.instance_classes.items():
+            self._instance_lookup[instance_id] = class_index
         self.label_offset = int(self.meta.get("label_offset", 1))
         self.depth_scale = float(self.meta.get("depth_scale", 1000.0))
         self.size = (int(self.meta["width"]), int(self.meta["height"]))
@@ -156,6 +159,12 @@ class SceneFolder:
             raise UserError(
                 f"{instance_path}: instance ids {sorted(unknown)[:5]} are not listed in meta.json"
             )
+        labelled = instance > 0
+        if (self._instance_lookup[instance[labelled]] != semantic[labelled]).any():
+            raise UserError(
+                f"{instance_path} and {label_path} disagree: some instance pixels carry another semantic "
+                "label than their class in meta.json 'instances'; the scene folder is inconsistent"
+            )
         return {
             "rgb": rgb,
             "depth": depth,
@@ -210,13 +219,10 @@ def read_sequence(path: str | Path, frame_ids: Sequence[int] | None = None) -> d
 
 
 def list_scene_folders(root: str | Path) -> list[Path]:
-    """Scene folders (those with a meta.json) directly under `root`, sorted by name."""
+    """Scene folders (those with a meta.json) directly under `root`, sorted by name; [] if none."""
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"dataset folder {root} does not exist; generate scenes with 'pano3d synth {root}'")
-    scenes = sorted(
+    return sorted(
         p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".") and (p / "meta.json").is_file()
     )
-    if not scenes:
-        raise UserError(f"{root} holds no scene folders (sub-folders with a meta.json)")
-    return scenes

@@ -40,7 +40,7 @@ from pano3d.eval.scene import (
     nearest_resize,
 )
 from pano3d.eval.semantic import confusion_matrix, labels_to_index
-from pano3d.eval.voxel import voxel_counts
+from pano3d.eval.voxel import unique_rows, voxel_counts
 from pano3d.geometry.alignment import umeyama_alignment
 
 UNLABELLED = np.iinfo(np.int64).min  # vertex label outside every class set: counted in the "unknown" column
@@ -68,13 +68,9 @@ class IggtOptions:
 
 
 def _lift_finite(depth: np.ndarray, intrinsics: np.ndarray, poses: np.ndarray) -> np.ndarray:
-    """World points (N, h, w, 3); NaN where the depth is not finite or the pose is not finite."""
-    depth = np.asarray(depth, np.float64)
+    """World points (N, h, w, 3); non-finite where the depth or the pose is not finite."""
     with np.errstate(invalid="ignore"):
-        points = lift_depth(
-            np.where(np.isfinite(depth), depth, np.nan), intrinsics, np.asarray(poses, np.float64)
-        )
-    return points
+        return lift_depth(np.asarray(depth, np.float64), intrinsics, np.asarray(poses, np.float64))
 
 
 class _LiftedPixels:
@@ -88,9 +84,7 @@ class _LiftedPixels:
         points = all_points[self.valid]  # (M, 3)
         vertices = np.asarray(gt.mesh_vertices, np.float64)
         if voxel:
-            keys = np.floor(points / voxel).astype(np.int64)
-            _, groups = np.unique(keys, axis=0, return_inverse=True)
-            self.groups = groups.reshape(-1)
+            self.groups = unique_rows(np.floor(points / voxel).astype(np.int64))[1]
         else:
             self.groups = np.arange(len(points))
         self.order = np.argsort(self.groups, kind="stable")
@@ -104,10 +98,10 @@ class _LiftedPixels:
             return
         tree = cKDTree(group_points)
         k = min(k, len(group_points))
-        dist, idx = tree.query(vertices, k=k)
+        dist, idx = tree.query(vertices, k=k, workers=-1)
         dist, idx = dist.reshape(len(vertices), k), idx.reshape(len(vertices), k)
         weights = 1.0 / (dist + 1e-6)
-        self.weights = weights / weights.sum(axis=1, keepdims=True)
+        self.weights = (weights / weights.sum(axis=1, keepdims=True)).astype(np.float32)
         self.neighbours = idx
         self.unlabelled = np.zeros(len(vertices), bool) if max_dist is None else dist[:, 0] > max_dist
 
@@ -115,7 +109,8 @@ class _LiftedPixels:
         if len(values) == 0:
             return np.zeros((0,) + values.shape[1:])
         sums = np.add.reduceat(values[self.order], self.starts, axis=0)
-        return sums / self.counts.reshape((-1,) + (1,) * (values.ndim - 1))
+        counts = self.counts.astype(sums.dtype if sums.dtype.kind == "f" else np.float64)
+        return sums / counts.reshape((-1,) + (1,) * (values.ndim - 1))
 
     def vertex_argmax(
         self, channel_values: Callable[[slice], np.ndarray], num_channels: int, chunk: int
@@ -128,8 +123,10 @@ class _LiftedPixels:
             return best, best_value
         for start in range(0, num_channels, chunk):
             sl = slice(start, min(start + chunk, num_channels))
-            grouped = self._average(np.asarray(channel_values(sl), np.float64))  # (U, c)
-            at_vertices = np.einsum("vk,vkc->vc", self.weights, grouped[self.neighbours])
+            grouped = self._average(np.asarray(channel_values(sl), np.float32))  # (U, c)
+            at_vertices = np.zeros((num_vertices, grouped.shape[1]), np.float32)
+            for j in range(self.neighbours.shape[1]):  # k passes avoid a (V, k, c) temporary
+                at_vertices += self.weights[:, j, None] * grouped[self.neighbours[:, j]]
             local = at_vertices.argmax(axis=1)
             value = at_vertices[np.arange(num_vertices), local]
             better = value > best_value
@@ -160,7 +157,7 @@ def unite_semantic_confusion(gt: SceneGroundTruth, pred: ScenePrediction, opts: 
 
     def channels(sl: slice) -> np.ndarray:
         if values is not None:
-            return values[lifted.valid][:, sl]
+            return values[..., sl][lifted.valid]
         idx = index[lifted.valid]
         return (idx[:, None] == np.arange(sl.start, sl.stop)[None, :]).astype(np.float64)
 
@@ -298,12 +295,18 @@ def panoptic_from_queries(
     """Per-pixel (semantic (N, h, w), instance (N, h, w)) from queries: each pixel takes the query with the
     highest score * mask probability if that mask probability is >= `mask_threshold`, else -1 / 0;
     thing queries give instance id k + 1, stuff queries 0."""
-    masks = np.asarray(pred.mask_probs, np.float64)
+    masks = np.asarray(pred.mask_probs)
     scores = np.asarray(pred.query_scores, np.float64)
     classes = np.asarray(pred.query_classes, np.int64)
-    weighted = masks * scores[:, None, None, None]
-    winner = weighted.argmax(axis=0)
-    prob = np.take_along_axis(masks, winner[None], axis=0)[0]
+    best = np.full(masks.shape[1:], -np.inf)
+    winner = np.zeros(masks.shape[1:], np.int64)
+    prob = np.zeros(masks.shape[1:])
+    for k in range(masks.shape[0]):  # one query at a time: a (K, N, h, w) product may not fit in memory
+        mask = np.asarray(masks[k], np.float64)
+        better = mask * scores[k] > best
+        best[better] = mask[better] * scores[k]
+        winner[better] = k
+        prob[better] = mask[better]
     keep = prob >= mask_threshold
     semantic = np.where(keep, classes[winner], -1)
     is_thing = np.isin(classes, list(thing_ids))

@@ -198,9 +198,11 @@ def semantic_result_dict(result: SemanticResult, class_ids) -> dict:
     return {"miou": result.miou, "macc": result.macc, "classes": classes}
 
 
-def evaluate_instance_folders(gt_dir: Path, pred_dir: Path, class_agnostic: bool = False) -> tuple[dict, str]:
+def evaluate_instance_folders(
+    gt_dir: Path, pred_dir: Path, class_agnostic: bool = False, spec: InstanceEvalSpec | None = None
+) -> tuple[dict, str]:
     """Drop-in for `evaluate_semantic_instance.py`: returns (result dict, printed table)."""
-    stats, spec, _ = instance_stats_from_folders(gt_dir, pred_dir, class_agnostic=class_agnostic)
+    stats, spec, _ = instance_stats_from_folders(gt_dir, pred_dir, spec, class_agnostic=class_agnostic)
     result = summarize(stats, spec)
     line = "#" * 64
     rows = [line, f"{'what':<15}:{'AP':>15}{'AP_50%':>15}{'AP_25%':>15}", line]
@@ -214,17 +216,19 @@ def evaluate_instance_folders(gt_dir: Path, pred_dir: Path, class_agnostic: bool
     return {"instance": instance_result_dict(result, spec)}, "\n".join(rows)
 
 
-def evaluate_semantic_folders(gt_dir: Path, pred_dir: Path) -> tuple[dict, str]:
+def evaluate_semantic_folders(
+    gt_dir: Path, pred_dir: Path, class_ids=SCANNET20_CLASS_IDS, class_names=SCANNET20_CLASS_NAMES
+) -> tuple[dict, str]:
     """Drop-in for `evaluate_semantic_label.py` plus mIoU and mAcc: returns (result dict, printed table)."""
-    confusion, _ = semantic_confusion_from_folders(gt_dir, pred_dir)
-    result = semantic_metrics(confusion, SCANNET20_CLASS_NAMES)
+    confusion, _ = semantic_confusion_from_folders(gt_dir, pred_dir, class_ids)
+    result = semantic_metrics(confusion, class_names)
     rows = ["classes          IoU", "-" * 28]
-    for i, name in enumerate(SCANNET20_CLASS_NAMES):
+    for i, name in enumerate(class_names):
         denom = int(result.tp[i] + result.fp[i] + result.fn[i])
         rows.append(f"{name:<14s}: {result.iou[i]:>5.3f}   ({int(result.tp[i]):>6d}/{denom:<6d})")
     rows.append("-" * 28)
     rows.append(f"{'mIoU':<14s}: {result.miou:>5.3f}")
     rows.append(f"{'mAcc':<14s}: {result.macc:>5.3f}")
-    out = {"semantic": semantic_result_dict(result, SCANNET20_CLASS_IDS)}
+    out = {"semantic": semantic_result_dict(result, class_ids)}
     out["semantic"]["confusion_rows_gt_cols_pred"] = confusion.tolist()
     return out, "\n".join(rows)

@@ -44,20 +44,47 @@ class VoxelCounts:
         return float(np.nanmean(iou)) if np.isfinite(iou).any() else float("nan")
 
 
+def unique_rows(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`np.unique(keys, axis=0, return_inverse=True)` for integer keys (M, 3), through a 1-D linear index
+    when the key range allows it (much faster). Returns unique rows (U, 3), ascending, and inverse (M,)."""
+    keys = np.asarray(keys, np.int64).reshape(-1, 3)
+    if len(keys) == 0:
+        return keys, np.zeros(0, np.int64)
+    low = keys.min(axis=0)
+    span = keys.max(axis=0) - low + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0**62:
+        rows, inverse = np.unique(keys, axis=0, return_inverse=True)
+        return rows, inverse.reshape(-1)
+    shifted = keys - low
+    linear = (shifted[:, 0] * span[1] + shifted[:, 1]) * span[2] + shifted[:, 2]
+    unique_linear, inverse = np.unique(linear, return_inverse=True)
+    rows = np.stack(
+        [unique_linear // (span[1] * span[2]), (unique_linear // span[2]) % span[1], unique_linear % span[2]],
+        axis=1,
+    )
+    return rows + low, inverse.reshape(-1)
+
+
 def voxelize_labels(
-    points: np.ndarray, labels: np.ndarray, num_classes: int, voxel_size: float, min_points: int = 1
-) -> dict[tuple[int, int, int], int]:
-    """Majority class per occupied voxel. points (M, 3), labels (M,) class indices in [0, C)."""
+    points: np.ndarray, labels: np.ndarray, voxel_size: float, min_points: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Majority class per occupied voxel (ties -> smallest class index).
+
+    points (M, 3), labels (M,) class indices >= 0. Returns voxel keys floor(p / voxel_size) (U, 3) int64
+    in ascending row order and their classes (U,); voxels with fewer than `min_points` points are left out.
+    """
     if len(points) == 0:
-        return {}
-    keys = np.floor(points / voxel_size).astype(np.int64)
-    unique_keys, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    votes = np.zeros((len(unique_keys), num_classes), np.int64)
-    np.add.at(votes, (inverse, labels), 1)
-    winners = votes.argmax(axis=1)
-    dense = votes.sum(axis=1) >= min_points
-    return {tuple(k): int(c) for k, c in zip(unique_keys[dense].tolist(), winners[dense])}
+        return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
+    labels = np.asarray(labels, np.int64)
+    keys = np.floor(np.asarray(points, np.float64) / voxel_size).astype(np.int64)
+    unique_keys, inverse = unique_rows(keys)
+    stride = int(labels.max()) + 1
+    pairs, counts = np.unique(inverse * stride + labels, return_counts=True)
+    voxel, cls = pairs // stride, pairs % stride
+    order = np.lexsort((cls, -counts, voxel))  # per voxel: most votes first, then smallest class
+    first = order[np.r_[True, voxel[order][1:] != voxel[order][:-1]]]
+    dense = np.bincount(inverse, minlength=len(unique_keys)) >= min_points
+    return unique_keys[dense], cls[first][dense]
 
 
 def voxel_counts(
@@ -85,22 +112,17 @@ def voxel_counts(
     if pred_confidence is not None and min_confidence is not None:
         pred_keep &= np.asarray(pred_confidence, np.float64).reshape(-1) >= min_confidence
     num_classes = len(class_ids)
-    gt_vox = voxelize_labels(gt_points[gt_keep], gt_index[gt_keep], num_classes, voxel_size)
-    pred_vox = voxelize_labels(
-        pred_points[pred_keep], pred_index[pred_keep], num_classes, voxel_size, min_points_per_voxel
+    gt_keys, gt_class = voxelize_labels(gt_points[gt_keep], gt_index[gt_keep], voxel_size)
+    pred_keys, pred_class = voxelize_labels(
+        pred_points[pred_keep], pred_index[pred_keep], voxel_size, min_points_per_voxel
     )
-    tp = np.zeros(num_classes, np.int64)
-    fp = np.zeros(num_classes, np.int64)
-    fn = np.zeros(num_classes, np.int64)
-    for key, gt_class in gt_vox.items():
-        pred_class = pred_vox.get(key)
-        if pred_class == gt_class:
-            tp[gt_class] += 1
-        else:
-            fn[gt_class] += 1
-            if pred_class is not None:
-                fp[pred_class] += 1
-    for key, pred_class in pred_vox.items():
-        if key not in gt_vox:
-            fp[pred_class] += 1
+    all_keys, inverse = unique_rows(np.concatenate([gt_keys, pred_keys]))
+    gt_at = np.full(len(all_keys), -1, np.int64)
+    pred_at = np.full(len(all_keys), -1, np.int64)
+    gt_at[inverse[: len(gt_keys)]] = gt_class
+    pred_at[inverse[len(gt_keys) :]] = pred_class
+    agree = gt_at == pred_at
+    tp = np.bincount(gt_at[(gt_at >= 0) & agree], minlength=num_classes)
+    fn = np.bincount(gt_at[(gt_at >= 0) & ~agree], minlength=num_classes)
+    fp = np.bincount(pred_at[(pred_at >= 0) & ~agree], minlength=num_classes)
     return VoxelCounts(tp, fp, fn)

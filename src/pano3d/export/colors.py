@@ -51,12 +51,17 @@ def instance_colors(instance: np.ndarray) -> np.ndarray:
     return colors_for_labels(instance, none_value=0)
 
 
+def viridis(t: np.ndarray) -> np.ndarray:
+    """(...) values in [0, 1] -> (..., 3) uint8 viridis colours."""
+    t = np.clip(np.asarray(t, np.float64), 0.0, 1.0)
+    channels = [np.interp(t, _VIRIDIS[:, 0], _VIRIDIS[:, c]) for c in (1, 2, 3)]
+    return np.round(np.stack(channels, axis=-1)).astype(np.uint8)
+
+
 def confidence_colors(confidence: np.ndarray) -> np.ndarray:
     """(...) confidence -> (..., 3) uint8 viridis of log(confidence) scaled to its 2-98 % range."""
     conf = np.log(np.maximum(np.asarray(confidence, np.float64), 1e-6))
     if conf.size == 0:
         return np.zeros((*conf.shape, 3), np.uint8)
     lo, hi = np.percentile(conf, [2, 98])
-    t = np.clip((conf - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
-    channels = [np.interp(t, _VIRIDIS[:, 0], _VIRIDIS[:, c]) for c in (1, 2, 3)]
-    return np.round(np.stack(channels, axis=-1)).astype(np.uint8)
+    return viridis((conf - lo) / max(hi - lo, 1e-9))

@@ -25,11 +25,15 @@ def scene_glb_bytes(
     image_size: tuple[int, int],
     frustum_depth: float,
 ) -> bytes:
-    """xyz (P, 3), colors (P, 3) uint8, camera_poses (N, 4, 4), intrinsics (N, 3, 3) -> GLB bytes."""
+    """xyz (P, 3), colors (P, 3) uint8, camera_poses (N, 4, 4), intrinsics (N, 3, 3) -> GLB bytes.
+
+    With no point (P = 0) the scene holds only the frustums (glTF has no empty point primitive).
+    """
     scene = trimesh.Scene()
-    rgba = np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], axis=1)
-    points = trimesh.PointCloud(np.asarray(xyz, np.float64), colors=rgba)
-    scene.add_geometry(points, geom_name="points", node_name="points", transform=OPENCV_TO_GLTF)
+    if len(xyz):
+        rgba = np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], axis=1)
+        points = trimesh.PointCloud(np.asarray(xyz, np.float64), colors=rgba)
+        scene.add_geometry(points, geom_name="points", node_name="points", transform=OPENCV_TO_GLTF)
     segments = frustum_segments(camera_poses, intrinsics, image_size, frustum_depth)
     for i, camera_segments in enumerate(segments):
         path = trimesh.load_path(camera_segments.astype(np.float64))

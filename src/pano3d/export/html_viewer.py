@@ -19,7 +19,7 @@ from importlib import resources
 
 import numpy as np
 
-from pano3d.export.colors import NONE_COLOR, confidence_colors, label_palette
+from pano3d.export.colors import NONE_COLOR, label_palette, viridis
 from pano3d.export.frustums import default_frustum_depth, frustum_segments
 from pano3d.export.pointcloud import PointCloud
 from pano3d.inference.prediction import Prediction
@@ -69,7 +69,7 @@ def viewer_document(
     log_conf = np.log(np.maximum(confidence.astype(np.float64), 1e-6))
     lo, hi = np.percentile(log_conf, [2, 98]) if len(cloud) else (0.0, 1.0)
     confidence_index = np.round(np.clip((log_conf - lo) / max(hi - lo, 1e-9), 0, 1) * 255).astype(np.uint8)
-    viridis = confidence_colors(np.exp(np.linspace(0.0, 1.0, 256)))
+    lut = viridis(np.linspace(0.0, 1.0, 256))
     top_segment = max([s.id for s in prediction.segments], default=0)
     frustums = frustum_segments(
         prediction.camera_poses,
@@ -99,7 +99,7 @@ def viewer_document(
         "present_classes": present,
         "class_palette": _b64(_palette_with_none(len(prediction.class_names))),
         "instance_palette": _b64(_palette_with_none(top_segment + 1)),
-        "viridis": _b64(viridis),
+        "viridis": _b64(lut),
         "segments": [
             {"id": s.id, "class_name": s.class_name, "score": s.score, "shown_points": int(shown[s.id])}
             for s in prediction.segments

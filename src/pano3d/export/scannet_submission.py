@@ -43,6 +43,14 @@ def vertex_predictions(cloud: PointCloud, vertices: np.ndarray, neighbours: int 
     )
 
 
+def _digit_lines(mask: np.ndarray) -> bytes:
+    """(V,) bool -> b"0\n1\n..." (one 0/1 per line), without a Python loop over vertices."""
+    text = np.empty((len(mask), 2), np.uint8)
+    text[:, 0] = np.where(mask, ord("1"), ord("0"))
+    text[:, 1] = ord("\n")
+    return text.tobytes()
+
+
 def _label_id(class_index: int, label_ids: np.ndarray) -> int:
     if not 0 <= class_index < len(label_ids):
         raise UserError(f"class index {class_index} has no benchmark label id ({len(label_ids)} given)")
@@ -82,7 +90,7 @@ def write_instance_submission(
         if not mask.any():
             continue
         name = f"pred_mask/{scene}_{len(lines):03d}.txt"
-        (out / name).write_text("\n".join("1" if m else "0" for m in mask) + "\n", encoding="utf-8")
+        (out / name).write_bytes(_digit_lines(mask))
         lines.append(f"{name} {_label_id(segment.class_id, label_ids)} {segment.score:.4f}")
     path = out / f"{scene}.txt"
     path.write_text("".join(line + "\n" for line in lines), encoding="utf-8")

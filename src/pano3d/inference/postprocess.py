@@ -33,9 +33,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from pano3d.inference.prediction import Prediction, Segment
-
-DEFAULT_MIN_CONFIDENCE = 1.5
+from pano3d.inference.prediction import DEFAULT_MIN_CONFIDENCE, Prediction, Segment
 
 
 @dataclass
@@ -49,6 +47,7 @@ class PostprocessConfig:
     semantic_min_probability: float = 0.0
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     tile_elements: int = 1 << 23
+    device: str = "cpu"  # where the tiles are computed (e.g. "cuda"); results always come back as numpy
 
 
 @dataclass
@@ -73,7 +72,8 @@ class ModelOutputs:
 @dataclass
 class SegmentationResult:
     """semantic (N, H, W) int32 (-1 none); semantic_probability (N, H, W) float32;
-    instance (N, H, W) int32 (0 none); query_scores (K,) float32 (0 for queries never kept)."""
+    instance (N, H, W) int32 (0 none); query_scores (K,) float32: score_k = class score x mean mask
+    probability inside the mask, for every query (kept or not; 0 for an empty mask)."""
 
     semantic: np.ndarray
     semantic_probability: np.ndarray
@@ -98,7 +98,7 @@ def resize_logits_rows(logits: torch.Tensor, size: tuple[int, int], rows: slice)
     rows are interpolated by hand (two source rows per output row), columns by `F.interpolate`.
     """
     height, width = size
-    y0, y1, wy = (t[rows] for t in _bilinear_taps(height, logits.shape[1]))
+    y0, y1, wy = (t[rows].to(logits.device) for t in _bilinear_taps(height, logits.shape[1]))
     logits = logits.float()
     vertical = torch.lerp(logits.index_select(1, y0), logits.index_select(1, y1), wy[None, :, None])
     num, band, _ = vertical.shape
@@ -118,7 +118,7 @@ def iter_mask_probability_tiles(
     height, width = size
     band = max(1, min(height, tile_elements // max(1, max(num_queries, channels) * width)))
     for frame in range(num_frames):
-        frame_logits = mask_logits[:, frame]
+        frame_logits = mask_logits[:, frame].float()
         for start in range(0, height, band):
             rows = slice(start, min(height, start + band))
             yield frame, rows, resize_logits_rows(frame_logits, size, rows).sigmoid_()
@@ -144,17 +144,19 @@ def _assign_pixels(
     """Winner-takes-all over `queries` -> (N, H, W) int32 query index (-1 none), won areas (len(queries),)."""
     num_frames = mask_logits.shape[1]
     winners = np.full((num_frames, *size), -1, np.int32)
-    won = torch.zeros(len(queries), dtype=torch.int64)
+    won = torch.zeros(len(queries), dtype=torch.int64, device=mask_logits.device)
     if len(queries) == 0:
-        return winners, won.numpy()
+        return winners, won.cpu().numpy()
+    queries = queries.to(mask_logits.device)
+    scores = scores.to(mask_logits.device)
     subset = mask_logits[queries]
     for frame, rows, probs in iter_mask_probability_tiles(subset, size, tile_elements):
         _, best = (scores[:, None, None] * probs).max(dim=0)
         best_prob = probs.gather(0, best[None])[0]
         assigned = best_prob >= mask_threshold
         won += torch.bincount(best[assigned], minlength=len(queries))
-        winners[frame, rows] = torch.where(assigned, queries[best], -1).numpy()
-    return winners, won.numpy()
+        winners[frame, rows] = torch.where(assigned, queries[best], -1).cpu().numpy()
+    return winners, won.cpu().numpy()
 
 
 def segment_queries(
@@ -171,29 +173,32 @@ def segment_queries(
     num_classes = class_logits.shape[1] - 1
     if len(class_names) != num_classes:
         raise ValueError(f"{len(class_names)} class names for {num_classes} classes in class_logits")
-    all_probs = class_logits.float().softmax(-1)
+    device = torch.device(config.device)
+    mask_logits = mask_logits.to(device)
+    all_probs = class_logits.to(device).float().softmax(-1)
     class_probs = all_probs[:, :-1]
     class_score, label = class_probs.max(-1)
     candidate = (all_probs.argmax(-1) != num_classes) & (class_score > config.object_threshold)
 
     semantic = np.empty((num_frames, *size), np.int32)
     semantic_probability = np.empty((num_frames, *size), np.float32)
-    mask_area = torch.zeros(num_queries, dtype=torch.float64)
-    mask_prob_sum = torch.zeros(num_queries, dtype=torch.float64)
+    mask_area = torch.zeros(num_queries, dtype=torch.float64, device=device)
+    mask_prob_sum = torch.zeros(num_queries, dtype=torch.float64, device=device)
     tiles = iter_mask_probability_tiles(mask_logits, size, config.tile_elements, channels=num_classes)
     for frame, rows, probs in tiles:
         marginal = torch.einsum("kc,kyx->cyx", class_probs, probs)
         best_prob, best_class = marginal.max(dim=0)
         best_class[best_prob <= config.semantic_min_probability] = -1
-        semantic[frame, rows] = best_class.numpy()
-        semantic_probability[frame, rows] = best_prob.numpy()
+        semantic[frame, rows] = best_class.cpu().numpy()
+        semantic_probability[frame, rows] = best_prob.cpu().numpy()
         inside = probs >= config.mask_threshold
         mask_area += inside.sum(dim=(1, 2))
         mask_prob_sum += (probs * inside).sum(dim=(1, 2))
 
     mask_score = (mask_prob_sum / mask_area.clamp(min=1)).float()
-    scores = class_score * mask_score
-    kept = torch.nonzero(candidate & (mask_area > 0)).flatten()
+    scores = (class_score * mask_score).cpu()
+    mask_area = mask_area.cpu()
+    kept = torch.nonzero(candidate.cpu() & (mask_area > 0)).flatten()
     winners = np.full((num_frames, *size), -1, np.int32)
     for _ in range(max(1, config.iterations)):
         winners, won = _assign_pixels(
@@ -208,11 +213,9 @@ def segment_queries(
         winners[np.isin(winners, dropped)] = -1
         kept = kept[survives]
 
-    query_scores = torch.where(
-        torch.isin(torch.arange(num_queries), kept), scores, torch.zeros_like(scores)
-    ).numpy()
+    query_scores = scores.numpy()
     segments, query_to_segment = _build_segments(
-        kept.numpy(), query_scores, label.numpy(), class_names, is_thing
+        kept.numpy(), query_scores, label.cpu().numpy(), class_names, is_thing
     )
     lookup = np.zeros(num_queries + 1, np.int32)
     for query, segment_id in query_to_segment.items():
@@ -318,9 +321,10 @@ def build_prediction(
         is_thing=is_thing,
         frame_names=list(frame_names),
         query_embeddings=_numpy(outputs.query_embeddings, np.float32) if has_queries else None,
-        query_mask_logits=_numpy(mask_logits, np.float16) if has_queries else None,
+        query_mask_logits=_numpy(mask_logits, np.float16),
         query_scores=result.query_scores,
-        query_class_logits=class_logits.numpy() if has_queries else None,
+        query_class_logits=class_logits.numpy(),
         logit_scale=float(outputs.logit_scale) if has_queries else None,
         notes=list(notes or []),
+        min_confidence=config.min_confidence,
     )

@@ -28,6 +28,8 @@ from pano3d.errors import UserError
 
 FORMAT_VERSION = 1
 NPZ_NAME = "predictions.npz"
+# exported point clouds keep points with confidence >= this (the model's confidence is 1 + exp(x))
+DEFAULT_MIN_CONFIDENCE = 1.5
 
 
 @dataclass
@@ -68,8 +70,10 @@ class Prediction:
     (integer pixel coordinates, no +0.5 centre offset); semantic (N, H, W) int32 class index
     (-1 = none); instance (N, H, W) int32 segment id (0 = none); is_thing (C,) bool.
     Query data (None when the model gave none): query_embeddings (K, D) float32,
-    query_mask_logits (K, N, h, w) float16 at mask resolution, query_scores (K,) float32,
+    query_mask_logits (K, N, h, w) float16 at mask resolution, query_scores (K,) float32 (the
+    panoptic score of every query, kept or not: the segments name the kept ones),
     query_class_logits (K, C + 1) float32 (last column = no object), logit_scale (the multiplier).
+    min_confidence: the confidence threshold of exported point clouds (and of segment extents).
     """
 
     images: np.ndarray
@@ -89,6 +93,7 @@ class Prediction:
     query_class_logits: np.ndarray | None = None
     logit_scale: float | None = None
     notes: list[str] = field(default_factory=list)
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE
 
     def __post_init__(self) -> None:
         self.validate()
@@ -206,14 +211,18 @@ class Prediction:
             "frame_names": np.array(self.frame_names, dtype=np.str_),
             "segments_json": np.array(json.dumps([s.to_dict() for s in self.segments])),
             "notes": np.array(self.notes, dtype=np.str_),
+            "min_confidence": np.array(self.min_confidence, np.float64),
         }
-        if self.has_queries:
-            arrays["query_embeddings"] = np.asarray(self.query_embeddings, np.float32)
-            arrays["query_mask_logits"] = np.asarray(self.query_mask_logits, np.float16)
-            arrays["query_class_logits"] = np.asarray(self.query_class_logits, np.float32)
-            arrays["logit_scale"] = np.array(self.logit_scale, np.float32)
-            if self.query_scores is not None:
-                arrays["query_scores"] = np.asarray(self.query_scores, np.float32)
+        optional = {
+            "query_embeddings": (self.query_embeddings, np.float32),
+            "query_mask_logits": (self.query_mask_logits, np.float16),
+            "query_class_logits": (self.query_class_logits, np.float32),
+            "query_scores": (self.query_scores, np.float32),
+            "logit_scale": (self.logit_scale, np.float32),
+        }
+        for key, (value, dtype) in optional.items():
+            if value is not None:
+                arrays[key] = np.asarray(value, dtype)
         return arrays
 
     @classmethod
@@ -251,6 +260,7 @@ class Prediction:
                 query_class_logits=arrays.get("query_class_logits"),
                 logit_scale=logit_scale,
                 notes=[str(s) for s in arrays["notes"]],
+                min_confidence=float(arrays.get("min_confidence", DEFAULT_MIN_CONFIDENCE)),
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise UserError(

@@ -11,7 +11,7 @@ independently. All-to-all backbone: all frames in one forward pass.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -19,7 +19,12 @@ import torch
 from tqdm import tqdm
 
 from pano3d.errors import UserError
-from pano3d.geometry.cameras import camera_poses_from_pointmaps, estimate_focal, intrinsics_from_focal
+from pano3d.geometry.cameras import (
+    camera_poses_from_pointmaps,
+    default_focal,
+    estimate_focal,
+    intrinsics_from_focal,
+)
 from pano3d.inference.inputs import InputFrames
 from pano3d.inference.postprocess import ModelOutputs, PostprocessConfig, build_prediction
 from pano3d.inference.prediction import Prediction
@@ -70,12 +75,18 @@ def _precision_context(precision: Precision, device: torch.device):
     return resolve_precision(precision, device)
 
 
-def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor, conf: torch.Tensor):
+def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor | None, conf: torch.Tensor | None):
     """Intrinsics (N, 3, 3) from a Weiszfeld focal per frame and c2w poses (N, 4, 4) by Procrustes."""
     height, width = local_points.shape[1:3]
-    focal = estimate_focal(local_points.float())
-    intrinsics = intrinsics_from_focal(focal, height, width)
-    poses = camera_poses_from_pointmaps(local_points.float(), points.float(), conf.float())
+    with torch.autocast(local_points.device.type, enabled=False):
+        focal, degenerate = estimate_focal(local_points.float(), return_degenerate=True)
+        # random or untrained weights can give focal <= 0 (DUSt3R clips at 0): fall back to 60 degrees
+        fallback = torch.full_like(focal, default_focal(height, width))
+        focal = torch.where(degenerate | ~torch.isfinite(focal) | (focal <= 1e-3), fallback, focal)
+        intrinsics = intrinsics_from_focal(focal, height, width)
+        if points is None:
+            return intrinsics, None
+        poses = camera_poses_from_pointmaps(local_points.float(), points.float(), conf.float())
     return intrinsics, poses
 
 
@@ -86,6 +97,7 @@ class Predictor:
         self.model = model.eval()
         self.options = options or PredictOptions()
         self.options.validate()
+        self.options.postprocess = replace(self.options.postprocess, device=self.options.device)
         self.device = torch.device(self.options.device)
         self.model.to(self.device)
         self.class_names = list(model.class_names)
@@ -133,7 +145,8 @@ class Predictor:
         tensor = torch.from_numpy(resized).permute(0, 3, 1, 2).float().div_(255.0)[None]
         precision = _precision_context(self.options.precision, self.device)
         notes.append(f"precision {precision.name} on {self.device}")
-        with torch.inference_mode(), precision.autocast():
+        self._autocast = precision.autocast
+        with torch.inference_mode():
             if self.model.config.backbone == "online":
                 outputs = self._run_online(tensor, notes)
             else:
@@ -146,7 +159,8 @@ class Predictor:
         num_frames = images.shape[1]
         keyframes = linspace_keyframes(num_frames, self.options.keyframes)
         notes.append(f"online backbone: {len(keyframes)} keyframes (linspace) of {num_frames} frames")
-        memory, update = self.model.update(images[:, keyframes].to(self.device))
+        with self._autocast():
+            memory, update = self.model.update(images[:, keyframes].to(self.device))
         queries = update.segmentation.queries
         class_logits = update.segmentation.class_logits[0].float()
         query_embeddings = update.segmentation.query_embeddings
@@ -154,7 +168,8 @@ class Predictor:
         chunks = range(0, num_frames, self.options.render_chunk)
         for start in tqdm(chunks, desc="render", unit="chunk", disable=not self.options.progress):
             chunk = images[:, start : start + self.options.render_chunk].to(self.device)
-            out = self.model.render(chunk, memory, queries)
+            with self._autocast():
+                out = self.model.render(chunk, memory, queries)
             g = out.geometry
             geometry_parts.append((g.points[0].float(), g.local_points[0].float(), g.conf[0].float()))
             mask_parts.append(out.segmentation.mask_logits[0].to(torch.float16).cpu())
@@ -185,10 +200,10 @@ class Predictor:
                 "a smaller --max-pixels, or a model with the online backbone"
             )
         notes.append(f"all-to-all backbone: {num_frames} frames in one pass")
-        out = self.model.forward_all(images.to(self.device))
+        with self._autocast():
+            out = self.model.forward_all(images.to(self.device))
         g, s = out.geometry, out.segmentation
-        focal = estimate_focal(g.local_points[0].float())
-        intrinsics = intrinsics_from_focal(focal, height, width)
+        intrinsics, _ = cameras_from_geometry(g.local_points[0], None, None)
         return ModelOutputs(
             points=g.points[0].float().cpu(),
             conf=g.conf[0].float().cpu(),

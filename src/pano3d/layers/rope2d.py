@@ -21,7 +21,8 @@ class RoPE2D(nn.Module):
     """Apply 2D RoPE to `(B, heads, T, head_dim)` tensors given `(B, T, 2)` integer positions (y, x).
 
     base:  frequency base (100 for every anchor model).
-    f0:    frequency scale (CroCo's F0; 1 unless a checkpoint was trained at another resolution).
+    f0:    frequency scale multiplying every inverse frequency (CroCo's F0, e.g. 512/768 for
+           `RoPE100_512:768`; 1 unless a checkpoint was trained at another resolution).
     """
 
     def __init__(self, base: float = 100.0, f0: float = 1.0) -> None:
@@ -34,7 +35,7 @@ class RoPE2D(nn.Module):
         key = (dim, length, device, dtype)
         tables = self._cache.get(key)
         if tables is None:
-            inv_freq = 1.0 / (self.base ** (torch.arange(0, dim, 2, device=device).float() / dim))
+            inv_freq = self.f0 / (self.base ** (torch.arange(0, dim, 2, device=device).float() / dim))
             t = torch.arange(length, device=device, dtype=inv_freq.dtype)
             freqs = torch.einsum("i,j->ij", t, inv_freq).to(dtype)
             freqs = torch.cat((freqs, freqs), dim=-1)

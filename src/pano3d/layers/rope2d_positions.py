@@ -3,7 +3,7 @@
 `RoPE2D.forward(tokens, pos)` gathers cos / sin for every token and reads `pos.max()` (a device
 sync) on every call. When all sequences of a batch share one position layout, as in ViT-style
 models, `RoPE2DPositions` holds that layout once and caches its gathered tables per
-(head dim, dtype, device); `PositionsRoPE2D` accepts such an object wherever a position tensor goes,
+(head dim, dtype); `PositionsRoPE2D` accepts such an object wherever a position tensor goes,
 so the existing `SelfAttention(rope=...)` works unchanged and the result equals `RoPE2D`:
 
     rope = PositionsRoPE2D(base=100)
@@ -21,22 +21,33 @@ from pano3d.layers.rope2d import RoPE2D
 
 
 class RoPE2DPositions:
-    """One (T, 2) int64 (y, x) layout shared by every sequence; `max_position` >= every entry of pos."""
+    """A (T, 2) int64 (y, x) layout, repeated `repeats` times along the sequence, shared by every
+    sequence of a batch; `max_position` >= every entry of pos."""
 
-    def __init__(self, pos: torch.Tensor, max_position: int) -> None:
+    def __init__(
+        self,
+        pos: torch.Tensor,
+        max_position: int,
+        repeats: int = 1,
+        _tables: dict[tuple, tuple[torch.Tensor, torch.Tensor]] | None = None,
+    ) -> None:
         if pos.ndim != 2 or pos.shape[-1] != 2:
             raise ValueError(f"positions must be (T, 2), got {tuple(pos.shape)}")
         self.pos = pos
         self.max_position = int(max_position)
-        self._tables: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+        self.repeats = int(repeats)
+        self._tables = {} if _tables is None else _tables
+
+    def __len__(self) -> int:
+        return self.repeats * self.pos.shape[0]
 
     def tiled(self, times: int) -> RoPE2DPositions:
-        """The layout of `times` sequences concatenated: (times * T, 2)."""
-        return RoPE2DPositions(self.pos.repeat(times, 1), self.max_position)
+        """The layout of `times` such sequences concatenated (the rotation tables are shared)."""
+        return RoPE2DPositions(self.pos, self.max_position, self.repeats * times, self._tables)
 
     def tables(self, rope: RoPE2D, head_dim: int, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-        """cos, sin (T, head_dim): the y tables on the first half of the head, the x tables on the second."""
-        key = (rope.base, head_dim, dtype)
+        """cos, sin (T, head_dim) of one repeat: y tables on the first half of the head, x on the second."""
+        key = (rope.base, rope.f0, head_dim, dtype)
         cached = self._tables.get(key)
         if cached is None:
             half = head_dim // 2
@@ -63,5 +74,9 @@ class PositionsRoPE2D(RoPE2D):
         head_dim = tokens.shape[-1]
         if head_dim % 4:
             raise ValueError(f"RoPE2D needs a head dim divisible by 4, got {head_dim}")
+        if tokens.shape[-2] != len(pos):
+            raise ValueError(f"{tokens.shape[-2]} tokens but {len(pos)} positions")
         cos, sin = pos.tables(self, head_dim, tokens.dtype)
-        return tokens * cos + _rotate_each_half(tokens) * sin
+        # (..., repeats, T, head_dim) so that one copy of the tables serves every repeat
+        grouped = tokens.unflatten(-2, (pos.repeats, pos.pos.shape[0]))
+        return (grouped * cos + _rotate_each_half(grouped) * sin).flatten(-3, -2)

@@ -135,11 +135,11 @@ class SetCriterion:
             raise ValueError("the set criterion needs at least one decoder layer's prediction")
         num_layers = len(layer_predictions)
         layers = range(num_layers) if self.config.deep_supervision else [num_layers - 1]
-        class_logits, mask_logits = layer_predictions[-1]
-        num_masks = count_matched_masks(targets, mask_logits.shape[1], mask_logits.device)
+        final_masks = layer_predictions[-1][1]
+        num_masks = count_matched_masks(targets, final_masks.shape[1], final_masks.device)
         c = self.config
         losses: dict[str, torch.Tensor] = {}
-        total = mask_logits.new_zeros((), dtype=torch.float32)
+        total = final_masks.new_zeros((), dtype=torch.float32)
         final_indices: list[MatchIndices] = []
         for layer in layers:
             is_final = layer == num_layers - 1

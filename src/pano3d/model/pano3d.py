@@ -89,7 +89,11 @@ class Pano3D(nn.Module):
         return [p for p in self.backbone.parameters() if id(p) not in encoder_ids]
 
     def set_trainable(self, encoder: bool, decoder: bool, head: bool = True) -> None:
-        """Set `requires_grad` per part (the paper: encoder frozen, decoder and head trained)."""
+        """Set `requires_grad` per part (the paper: encoder frozen, decoder and head trained).
+
+        The config's freeze flags follow, so a saved model records how it was trained.
+        """
+        self.config.freeze_encoder, self.config.freeze_decoder = not encoder, not decoder
         for p in self.decoder_parameters():
             p.requires_grad_(decoder)
         for p in self.encoder_parameters():

@@ -123,6 +123,8 @@ class TrainConfig:
     init_weights: Path | None = None  # safetensors file loaded into the model before step 0
     eval_every: int = 0  # steps between task.evaluate calls; 0 = only at the end
     export_path: Path | None = None  # default: run_dir/model.safetensors
+    # DDP: set when some trainable parameters get no gradient in a step (e.g. a head left out)
+    find_unused_parameters: bool = False
     task: TaskConfig = field(default_factory=TaskConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)

@@ -22,6 +22,7 @@ class DistContext:
     world_size: int = 1
     local_rank: int = 0
     device: torch.device = torch.device("cpu")
+    owns_group: bool = False  # this context created the process group (and destroys it)
 
     @property
     def is_main(self) -> bool:
@@ -34,6 +35,15 @@ class DistContext:
     def barrier(self) -> None:
         if self.enabled:
             dist.barrier()
+
+    def any_flag(self, flag: bool) -> bool:
+        """True on every rank if `flag` is True on any rank (one all-reduce per call)."""
+        if not self.enabled:
+            return flag
+        device = self.device if dist.get_backend() == "nccl" else torch.device("cpu")
+        tensor = torch.tensor([1.0 if flag else 0.0], device=device)
+        dist.all_reduce(tensor, op=dist.ReduceOp.MAX)
+        return bool(tensor.item() > 0)
 
     def mean_scalars(self, values: dict[str, float]) -> dict[str, float]:
         """Average scalar metrics over ranks (keys must match on every rank)."""
@@ -66,17 +76,19 @@ def init_distributed(requested_device: str) -> DistContext:
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = resolve_device(requested_device, local_rank)
-    if world_size > 1 and not dist.is_initialized():
+    owns_group = world_size > 1 and not dist.is_initialized()
+    if owns_group:
         if device.type == "cuda":
             torch.cuda.set_device(device)
         backend = "nccl" if device.type == "cuda" else "gloo"
         timeout = datetime.timedelta(minutes=30)
         dist.init_process_group(backend, rank=rank, world_size=world_size, timeout=timeout)
-    return DistContext(rank=rank, world_size=world_size, local_rank=local_rank, device=device)
+    return DistContext(rank, world_size, local_rank, device, owns_group)
 
 
-def shutdown_distributed() -> None:
-    if dist.is_available() and dist.is_initialized():
+def shutdown_distributed(ctx: DistContext) -> None:
+    """Destroy the process group if `ctx` created it."""
+    if ctx.owns_group and dist.is_initialized():
         dist.destroy_process_group()
 
 

@@ -62,5 +62,6 @@ class TrainingTask(Protocol):
     def evaluate(self, model: nn.Module, device: torch.device) -> dict[str, float]:
         """Validation metrics (called on rank 0 only, with the unwrapped model in eval mode)."""
 
-    def export(self, model: nn.Module, path: Path) -> None:
-        """Write the trained model to `path` (rank 0, unwrapped model), atomically."""
+    def export(self, model: nn.Module, path: Path) -> Path | None:
+        """Write the trained model to `path` (rank 0, unwrapped model), atomically; return the path
+        actually written when it differs (e.g. a model folder), else None."""

@@ -128,8 +128,9 @@ class ToyTask:
             "accuracy": float((logits.argmax(-1).cpu() == data["label"]).float().mean()),
         }
 
-    def export(self, model: nn.Module, path: Path) -> None:
+    def export(self, model: nn.Module, path: Path) -> Path:
         """`path` (safetensors weights) and `path` with suffix .json (the task config)."""
         with atomic_path(path) as tmp:
             safetensors.torch.save_model(model, str(tmp))
         save_config(self.config, Path(path).with_suffix(".json"))
+        return Path(path)

@@ -12,8 +12,10 @@ with `deterministic: true`).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
+import signal
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +45,8 @@ from pano3d.train.grad_norms import per_loss_grad_norms
 from pano3d.train.logging import RunLogger
 from pano3d.train.optim import build_optimizer, parameters_of_group
 from pano3d.train.schedule import build_scheduler
-from pano3d.train.task import TrainingTask
+from pano3d.train.stop import StopRequest, TrainingStopped
+from pano3d.train.task import StepOutput, TrainingTask
 from pano3d.train.tasks import build_task
 
 
@@ -65,6 +68,12 @@ def move_to_device(value: Any, device: torch.device) -> Any:
     if isinstance(value, (list, tuple)):
         return type(value)(move_to_device(v, device) for v in value)
     return value
+
+
+def ignore_stop_signals(worker_id: int) -> None:
+    """DataLoader workers leave SIGTERM / SIGINT to the main process, which stops gracefully."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def seed_everything(seed: int) -> None:
@@ -95,7 +104,7 @@ class Trainer:
         finally:
             torch.set_num_threads(saved_threads)
             torch.use_deterministic_algorithms(saved_deterministic)
-            shutdown_distributed()
+            shutdown_distributed(ctx)
 
     def _check_run_dir(self) -> Path | None:
         checkpoint = latest_checkpoint(self.run_dir)
@@ -135,7 +144,9 @@ class Trainer:
         train_model = model
         if ctx.enabled:
             device_ids = [ctx.device] if ctx.device.type == "cuda" else None
-            train_model = DistributedDataParallel(model, device_ids=device_ids)
+            train_model = DistributedDataParallel(
+                model, device_ids=device_ids, find_unused_parameters=cfg.find_unused_parameters
+            )
 
         dataset = task.build_dataset("train")
         sampler = ShardedBatchSampler(
@@ -154,28 +165,17 @@ class Trainer:
             "device": str(ctx.device), "precision": precision.name, "tensorboard": logger.has_tensorboard,
         })
         last_eval: dict[str, float] = {}
-        try:
+        with StopRequest() as stop, contextlib.closing(logger):
             for batch in self._batches(dataset, sampler, state):
-                train_model.train()
-                batch = move_to_device(batch, ctx.device)
-                with precision.autocast():
-                    out = task.training_step(train_model, batch, state.step)
-                record: dict[str, float] = {}
-                if cfg.log.grad_norms_every and state.step % cfg.log.grad_norms_every == 0 and out.losses:
-                    norms = per_loss_grad_norms(out.losses, grad_norm_params)
+                lrs = {f"lr/{g['name']}": g["lr"] for g in optimizer.param_groups}  # used by this update
+                log_norms = bool(cfg.log.grad_norms_every) and state.step % cfg.log.grad_norms_every == 0
+                out, grad_norm, norms = self._step(
+                    train_model, batch, state.step, precision, optimizer, trainable,
+                    grad_norm_params if log_norms else None, ctx.device,
+                )
+                if norms:
                     logger.log("grad_norms", state.step, {f"grad_norm/{k}": v for k, v in norms.items()})
-                out.loss.backward()
-                max_norm = cfg.optim.grad_clip if cfg.optim.grad_clip > 0 else float("inf")
-                grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, max_norm))
-                if not np.isfinite(grad_norm):  # grads are all-reduced, so every rank agrees
-                    raise NonFiniteError(
-                        f"non-finite gradient at step {state.step} (loss {float(out.loss.detach()):.4g}); "
-                        "lower optim.lr, check the data, or use precision=fp32"
-                    )
-                lrs = {f"lr/{g['name']}": g["lr"] for g in optimizer.param_groups}
-                optimizer.step()
                 scheduler.step()
-                optimizer.zero_grad(set_to_none=True)
                 state.step += 1
                 self._advance_position(state, len(sampler))
 
@@ -191,13 +191,38 @@ class Trainer:
                 if cfg.eval_every and state.step % cfg.eval_every == 0 and state.step < cfg.steps:
                     last_eval = self._evaluate(model, ctx, precision, logger, state.step)
                 due = cfg.checkpoint.every and state.step % cfg.checkpoint.every == 0
-                if due or state.step == cfg.steps:
+                stopping = ctx.any_flag(stop.requested) and state.step < cfg.steps
+                if due or stopping or state.step == cfg.steps:
                     self._save(model, optimizer, scheduler, state, ctx)
+                if stopping:
+                    name = stop.signal_name or "a signal on another rank"
+                    logger.log("info", state.step, {"event": "stopped", "signal": name})
+                    raise TrainingStopped(state.step, name)
             last_eval = self._evaluate(model, ctx, precision, logger, state.step)
             export_path = self._export(model, ctx)
-        finally:
-            logger.close()
         return TrainResult(state, self.run_dir, export_path, last_eval, precision.name)
+
+    def _step(
+        self, model, batch, step: int, precision, optimizer, trainable: list, norm_params: list | None,
+        device: torch.device,
+    ) -> tuple[StepOutput, float, dict[str, float]]:
+        """One update: forward (autocast), optional per-loss grad norms, backward, clip, AdamW."""
+        model.train()
+        batch = move_to_device(batch, device)
+        with precision.autocast():
+            out = self.task.training_step(model, batch, step)
+        norms = per_loss_grad_norms(out.losses, norm_params) if norm_params is not None and out.losses else {}
+        out.loss.backward()
+        max_norm = self.cfg.optim.grad_clip if self.cfg.optim.grad_clip > 0 else float("inf")
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, max_norm))
+        if not np.isfinite(grad_norm):  # grads are all-reduced, so every rank agrees
+            raise NonFiniteError(
+                f"non-finite gradient at step {step} (loss {float(out.loss.detach()):.4g}); "
+                "lower optim.lr, check the data, or use precision=fp32"
+            )
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        return out, grad_norm, norms
 
     def _batches(self, dataset: Any, sampler: ShardedBatchSampler, state: TrainState) -> Iterator[Any]:
         """Batches from the saved data position on, epoch after epoch, until `cfg.steps`."""
@@ -211,6 +236,7 @@ class Trainer:
                 num_workers=cfg.data.num_workers,
                 # worker seeds come from this generator, not from the global torch RNG
                 generator=torch.Generator().manual_seed(cfg.seed * 100_003 + state.epoch),
+                worker_init_fn=ignore_stop_signals if cfg.data.num_workers else None,
             )
             for batch in loader:
                 yield batch
@@ -268,6 +294,7 @@ class Trainer:
     def _export(self, model, ctx: DistContext) -> Path | None:
         path = Path(self.cfg.export_path) if self.cfg.export_path else self.run_dir / "model.safetensors"
         if ctx.is_main:
-            self.task.export(model, path)
+            written = self.task.export(model, path)
+            path = Path(written) if written is not None else path  # e.g. a model folder instead
         ctx.barrier()
         return path

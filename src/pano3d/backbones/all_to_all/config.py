@@ -41,8 +41,7 @@ class AllToAllBackboneConfig:
     head_mlp_ratio: float = 4.0
     point_out_dim: int = 1024  # output width of the point and confidence decoders
     camera_out_dim: int = 512  # output width of the camera decoder = width of the camera head
-    rope_base: float = 100.0
-    rope_f0: float = 1.0
+    rope_base: float = 100.0  # Pi3's RoPE frequency scale F0 is always 1 (`pos_type='rope100'`)
 
     def validate(self) -> None:
         checks = [

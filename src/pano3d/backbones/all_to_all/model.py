@@ -70,7 +70,7 @@ class AllToAllBackbone(nn.Module):
             c.enc_num_register_tokens,
             c.enc_layer_scale_init,
         )
-        self.rope = PositionsRoPE2D(base=c.rope_base, f0=c.rope_f0)
+        self.rope = PositionsRoPE2D(base=c.rope_base)
         self.decoder = AlternatingDecoder(
             c.dec_embed_dim, c.dec_depth, c.dec_num_heads, c.dec_mlp_ratio, c.dec_layer_scale_init, self.rope
         )

@@ -2,7 +2,12 @@
 
 from pano3d.backbones.online.config import PRESET_NAMES, OnlineBackboneConfig, online_preset
 from pano3d.backbones.online.memory import Memory
-from pano3d.backbones.online.model import OnlineBackbone, load_online_backbone, save_online_backbone
+from pano3d.backbones.online.model import (
+    OnlineBackbone,
+    load_online_backbone,
+    save_online_backbone,
+    select_views,
+)
 
 __all__ = [
     "PRESET_NAMES",
@@ -12,4 +17,5 @@ __all__ = [
     "load_online_backbone",
     "online_preset",
     "save_online_backbone",
+    "select_views",
 ]

@@ -85,6 +85,12 @@ class OnlineBackboneConfig:
                 f"config key 'img_size' ({self.img_size}) must be a multiple of "
                 f"'patch_size' ({self.patch_size})"
             )
+        if self.rope_f0 != 1.0:
+            # pano3d.layers.RoPE2D does not apply a frequency scale yet; refuse instead of computing wrongly
+            raise UserError(
+                f"config key 'rope_f0' = {self.rope_f0} is not supported yet "
+                "(only 1.0, i.e. pos_embed 'RoPE100')"
+            )
         if self.mlp_ratio <= 0:
             raise UserError(f"config key 'mlp_ratio' must be positive, got {self.mlp_ratio}")
 

@@ -23,6 +23,7 @@ mathematically identical, and the memory is never copied per view.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import torch
@@ -134,6 +135,23 @@ def _split_views(joint: torch.Tensor, like: list[torch.Tensor], batch_size: int)
     sizes = [x.shape[0] // batch_size * x.shape[1] for x in like]
     parts = joint.split(sizes, dim=1) if len(like) > 1 else (joint,)
     return [p.reshape(x.shape) for p, x in zip(parts, like)]
+
+
+def _view_of_each_token(groups: list[DecoderGroup], device) -> torch.Tensor:
+    """(sum n_g N_g,) index (in call order) of the view each new token belongs to."""
+    offsets = itertools.accumulate([0] + [g.tokens.shape[1] for g in groups][:-1])
+    return torch.cat(
+        [
+            torch.arange(off, off + g.tokens.shape[1], device=device).repeat_interleave(g.tokens.shape[2])
+            for off, g in zip(offsets, groups)
+        ]
+    )
+
+
+def _not_own_tokens_mask(view_of_token: torch.Tensor, num_memory_tokens: int) -> torch.Tensor:
+    """(Nq, Nm + Nq) bool: every query may attend the old memory and the other views' new tokens."""
+    old = torch.ones(len(view_of_token), num_memory_tokens, dtype=torch.bool, device=view_of_token.device)
+    return torch.cat((old, view_of_token[:, None] != view_of_token[None, :]), dim=1)
 
 
 @dataclass
@@ -281,25 +299,9 @@ class MemoryDecoder(nn.Module):
         attn_mask = None
         view_of_token = None
         if update:
-            view_ids = [torch.arange(g.tokens.shape[1], device=views[0].device) for g in groups]
-            offsets = torch.tensor([0] + [g.tokens.shape[1] for g in groups][:-1]).cumsum(0).tolist()
-            view_of_token = torch.cat(
-                [
-                    (ids + off).repeat_interleave(g.tokens.shape[2])
-                    for ids, off, g in zip(view_ids, offsets, groups)
-                ]
-            )
+            view_of_token = _view_of_each_token(groups, views[0].device)
             if memory.num_tokens > 0 or num_views > 1:
-                own = view_of_token[:, None] == view_of_token[None, :]
-                attn_mask = torch.cat(
-                    (
-                        torch.ones(
-                            len(view_of_token), memory.num_tokens, dtype=torch.bool, device=own.device
-                        ),
-                        ~own,
-                    ),
-                    dim=1,
-                )
+                attn_mask = _not_own_tokens_mask(view_of_token, memory.num_tokens)
             staging = MemoryAppend(memory, sum(sizes), in_place=self._in_place_allowed(groups))
             new_layer_inputs = []
 

@@ -164,6 +164,12 @@ class OnlineBackbone(nn.Module):
         return self.decoder(groups, memory, render=render, replay=replay)
 
 
+def select_views(enc: EncoderOutput, views: slice | Sequence[int]) -> EncoderOutput:
+    """The views `views` (a slice or indices along N) of an EncoderOutput."""
+    index = views if isinstance(views, slice) else list(views)
+    return EncoderOutput(enc.tokens[:, index], enc.pos[:, index], enc.grid, enc.image_size)
+
+
 def _group(enc: EncoderOutput) -> DecoderGroup:
     return DecoderGroup(enc.tokens, enc.pos, enc.image_size)
 

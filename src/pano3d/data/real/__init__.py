@@ -13,7 +13,16 @@ from pano3d.data.real.scannet import ScanNetConfig, ScanNetScene, scannet_scenes
 from pano3d.data.real.scannetpp import ScanNetPPConfig, ScanNetPPScene, scannetpp_scenes
 
 __all__ = [
-    "HypersimConfig", "HypersimScene", "RealDataConfig", "ScanNetConfig", "ScanNetPPConfig",
-    "ScanNetPPScene", "ScanNetScene", "build_real_dataset", "hypersim_scenes", "real_scenes",
-    "scannet_scenes", "scannetpp_scenes",
+    "HypersimConfig",
+    "HypersimScene",
+    "RealDataConfig",
+    "ScanNetConfig",
+    "ScanNetPPConfig",
+    "ScanNetPPScene",
+    "ScanNetScene",
+    "build_real_dataset",
+    "hypersim_scenes",
+    "real_scenes",
+    "scannet_scenes",
+    "scannetpp_scenes",
 ]

@@ -62,7 +62,10 @@ def real_scenes(cfg: RealDataConfig) -> list:
 def build_real_dataset(cfg: RealDataConfig) -> SequenceDataset:
     """A `SequenceDataset` over the real scenes, sequences as in the paper (Appendix A)."""
     sampler = SequenceSamplerConfig(
-        num_frames=cfg.num_frames, subsample=1, min_stride=cfg.min_stride, max_stride=cfg.max_stride,
+        num_frames=cfg.num_frames,
+        subsample=1,
+        min_stride=cfg.min_stride,
+        max_stride=cfg.max_stride,
         seed=cfg.seed,
     )
     return SequenceDataset(real_scenes(cfg), sampler, cfg.transform, cfg.sequences_per_scene)

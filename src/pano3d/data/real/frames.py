@@ -83,5 +83,8 @@ def frames_to_sample(
     keys = ("rgb", "depth", "intrinsics", "pose", "semantic", "instance")
     return make_sample(
         *(np.stack([f[key] for f in frames]) for key in keys),
-        class_set.names, class_set.thing_mask, scene, [int(i) for i in frame_ids],
+        class_set.names,
+        class_set.thing_mask,
+        scene,
+        [int(i) for i in frame_ids],
     )

@@ -142,8 +142,12 @@ class HypersimScene:
         semantic = np.where(valid, self.lookup[np.where(valid, semantic_raw, 0)], -1)
         instance = np.where(instance >= 0, instance + 1, 0)  # HyperSim ids start at 0, -1 = none
         return {
-            "rgb": rgb, "depth": distance_to_depth(distance, k), "intrinsics": k, "pose": self.pose(frame_id),
-            "semantic": semantic, "instance": thing_instances(semantic, instance, self.class_set),
+            "rgb": rgb,
+            "depth": distance_to_depth(distance, k),
+            "intrinsics": k,
+            "pose": self.pose(frame_id),
+            "semantic": semantic,
+            "instance": thing_instances(semantic, instance, self.class_set),
         }
 
     def read(self, frame_ids: Sequence[int]) -> dict:

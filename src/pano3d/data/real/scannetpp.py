@@ -106,12 +106,14 @@ class ScanNetPPScene:
             c2w = np.asarray(entry["transform_matrix"], dtype=np.float64)
             if c2w.shape != (4, 4) or not np.isfinite(c2w).all():
                 raise UserError(f"{self.transforms_path}: bad transform_matrix for {entry['file_path']}")
-            out.append({
-                "name": Path(entry["file_path"]).name,
-                "pose": c2w @ OPENGL_TO_OPENCV,
-                "intrinsics": _intrinsics(entry, meta, self.transforms_path),
-                "size": (int(entry.get("h", meta.get("h", 0))), int(entry.get("w", meta.get("w", 0)))),
-            })
+            out.append(
+                {
+                    "name": Path(entry["file_path"]).name,
+                    "pose": c2w @ OPENGL_TO_OPENCV,
+                    "intrinsics": _intrinsics(entry, meta, self.transforms_path),
+                    "size": (int(entry.get("h", meta.get("h", 0))), int(entry.get("w", meta.get("w", 0)))),
+                }
+            )
         return out
 
     @cached_property
@@ -127,15 +129,21 @@ class ScanNetPPScene:
         panoptic_path = self.device_dir / "panoptic" / f"{stem}.png"
         panoptic = read_rgb(panoptic_path)
         if panoptic.shape[:2] != size:
-            raise UserError(f"{panoptic_path} is {panoptic.shape[1]}x{panoptic.shape[0]}, the image "
-                            f"{size[1]}x{size[0]}; panoptic maps must match the images")
+            raise UserError(
+                f"{panoptic_path} is {panoptic.shape[1]}x{panoptic.shape[0]}, the image "
+                f"{size[1]}x{size[0]}; panoptic maps must match the images"
+            )
         semantic, instance = decode_panoptic(panoptic, len(self.class_set))
         k = frame["intrinsics"]
         if all(frame["size"]) and frame["size"] != size:  # images stored downscaled from (h, w)
             k = scale_intrinsics(k, frame["size"], size)
         return {
-            "rgb": rgb, "depth": depth, "intrinsics": k, "pose": frame["pose"],
-            "semantic": semantic, "instance": thing_instances(semantic, instance, self.class_set),
+            "rgb": rgb,
+            "depth": depth,
+            "intrinsics": k,
+            "pose": frame["pose"],
+            "semantic": semantic,
+            "instance": thing_instances(semantic, instance, self.class_set),
         }
 
     def read(self, frame_ids: Sequence[int]) -> dict:

@@ -128,8 +128,8 @@ def generate_scene(
     width, height = size
     rng = np.random.default_rng(int(seed))
     geometry = build_scene(rng)
-    c2w, intrinsics = camera_path(rng, geometry, frames, width, height)
     renderer = Renderer(geometry, shadows=shadows, exposure=float(rng.uniform(0.9, 1.2)))
+    c2w, intrinsics = camera_path(rng, geometry, frames, width, height, first_hit=renderer.caster.first_hit)
     rendered = [renderer.render(c2w[i], intrinsics[i], width, height) for i in range(frames)]
     return SceneData(
         name=name or f"synth_{int(seed):010d}",

@@ -84,9 +84,11 @@ class MaterialTable:
         self.frequency = np.array([m.frequency for m in materials], dtype=np.float32)
         self.direction = np.array([m.direction for m in materials], dtype=np.float32).reshape(-1, 3)
         # each material reads the shared noise table at its own offset, so textures differ
-        self.noise_offset = np.array(
-            [np.random.default_rng(m.noise_seed).uniform(0, _NOISE_SIZE, 3) for m in materials]
-        ).reshape(-1, 3).astype(np.float32)
+        self.noise_offset = (
+            np.array([np.random.default_rng(m.noise_seed).uniform(0, _NOISE_SIZE, 3) for m in materials])
+            .reshape(-1, 3)
+            .astype(np.float32)
+        )
 
 
 _NOISE_BITS = 7  # the noise table has 2**7 = 128 cells per axis and wraps around
@@ -142,30 +144,29 @@ def albedo(points: np.ndarray, material_index: np.ndarray, table: MaterialTable)
     points = points.astype(np.float32)
     pattern = table.pattern[material_index]
     freq = table.frequency[material_index][:, None]
-    direction = table.direction[material_index]
     offset = table.noise_offset[material_index]
     scaled = points * freq
     noise = fractal_noise(scaled * 1.5 + offset)
-    along = np.einsum("ij,ij->i", scaled, direction)
-
-    stripes = 0.5 + 0.5 * np.sin(np.float32(2 * np.pi) * along + 4.0 * noise)
-    stripes = np.clip((stripes - 0.5) * 3.0 + 0.5, 0.0, 1.0)
-    checks = (np.floor(scaled + 1e-4).astype(np.int64).sum(axis=1) & 1).astype(np.float32)
-    radial = np.linalg.norm(scaled - along[:, None] * direction, axis=1)
-    wood = np.mod(radial * 0.7 + 3.0 * noise, 1.0) ** 2
-    blotches = np.clip((noise - 0.5) * 5.0 + 0.5, 0.0, 1.0)
-    plain = 0.6 * noise
-
-    mix = np.select(
-        [
-            pattern == PATTERN_STRIPES,
-            pattern == PATTERN_CHECKS,
-            pattern == PATTERN_WOOD,
-            pattern == PATTERN_BLOTCHES,
-        ],
-        [stripes, checks, wood, blotches],
-        default=plain,
-    )[:, None]
+    mix = 0.6 * noise  # PATTERN_PLAIN; the other patterns are computed only where they are used
+    for kind in (PATTERN_STRIPES, PATTERN_CHECKS, PATTERN_WOOD, PATTERN_BLOTCHES):
+        where = np.flatnonzero(pattern == kind)
+        if len(where) == 0:
+            continue
+        p, n = scaled[where], noise[where]
+        if kind == PATTERN_STRIPES:
+            along = np.einsum("ij,ij->i", p, table.direction[material_index[where]])
+            stripes = 0.5 + 0.5 * np.sin(np.float32(2 * np.pi) * along + 4.0 * n)
+            mix[where] = np.clip((stripes - 0.5) * 3.0 + 0.5, 0.0, 1.0)
+        elif kind == PATTERN_CHECKS:
+            mix[where] = np.floor(p + 1e-4).astype(np.int64).sum(axis=1) & 1
+        elif kind == PATTERN_WOOD:
+            axis = table.direction[material_index[where]]
+            along = np.einsum("ij,ij->i", p, axis)
+            radial = np.linalg.norm(p - along[:, None] * axis, axis=1)
+            mix[where] = np.mod(radial * 0.7 + 3.0 * n, 1.0) ** 2
+        else:
+            mix[where] = np.clip((n - 0.5) * 5.0 + 0.5, 0.0, 1.0)
+    mix = mix[:, None]
     color = (1.0 - mix) * table.color_a[material_index] + mix * table.color_b[material_index]
     fine_grain = lattice_noise(points * 40.0 + offset)
     return np.clip(color * (0.7 + 0.6 * fine_grain[:, None]), 0.0, 1.0, dtype=np.float32)

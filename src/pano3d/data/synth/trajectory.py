@@ -4,6 +4,8 @@ looking at furniture, with per-scene field of view and an optional smooth zoom.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy import ndimage
 from scipy.interpolate import CubicSpline
@@ -128,7 +130,11 @@ def _smooth_positions(rng, scene: SceneGeometry, frames: int) -> np.ndarray:
                 return _resample(np.concatenate([smooth, heights[:, None]], axis=1), frames)
     # no free route at all (tiny, crowded room): stand in the most open spot and turn around
     centers, free = _free_grid(scene, 0.2, 0.0)
-    spot = centers[free][0] if free.any() else scene.room.polygon.mean(axis=0)
+    if free.any():
+        clearance = ndimage.distance_transform_edt(free)
+        spot = centers[np.unravel_index(int(np.argmax(clearance)), free.shape)]
+    else:
+        spot = scene.room.polygon.mean(axis=0)
     return np.concatenate([np.repeat(spot[None], frames, axis=0), np.full((frames, 1), 1.5)], axis=1)
 
 
@@ -146,10 +152,32 @@ def look_at_c2w(position: np.ndarray, target: np.ndarray, roll: float) -> np.nda
     return c2w
 
 
+def _visible_objects(
+    scene: SceneGeometry, anchor: np.ndarray, candidates: np.ndarray, first_hit
+) -> np.ndarray:
+    """Subset of object indices whose centre is seen from `anchor` (the first surface hit is the object)."""
+    if first_hit is None or len(candidates) == 0:
+        return candidates
+    centers = np.array([scene.objects[i].center for i in candidates])
+    face, _ = first_hit(np.repeat(anchor[None], len(candidates), axis=0), centers - anchor)
+    hit_instance = np.where(face >= 0, scene.face_instance[np.maximum(face, 0)], -1)
+    ids = np.array([scene.objects[i].instance_id for i in candidates])
+    return candidates[hit_instance == ids]
+
+
 def camera_path(
-    rng: np.random.Generator, scene: SceneGeometry, frames: int, width: int, height: int
+    rng: np.random.Generator,
+    scene: SceneGeometry,
+    frames: int,
+    width: int,
+    height: int,
+    first_hit: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Camera-to-world poses (F, 4, 4) and intrinsics (F, 3, 3) of one smooth handheld scan."""
+    """Camera-to-world poses (F, 4, 4) and intrinsics (F, 3, 3) of one smooth handheld scan.
+
+    first_hit: ray caster (origins, directions) -> (face index, t); when given, the camera looks
+    at objects that are actually visible from the path, not hidden behind a wall corner.
+    """
     positions = _smooth_positions(rng, scene, frames)
     centers = np.array([o.center for o in scene.objects])
     n_targets = max(3, frames // 6)
@@ -158,6 +186,8 @@ def camera_path(
         anchor = positions[min(frames - 1, round(k * (frames - 1) / max(1, n_targets - 1)))]
         horizontal = np.linalg.norm(centers[:, :2] - anchor[:2], axis=1)
         good = np.flatnonzero((horizontal > 1.0) & (horizontal < 4.5))
+        seen = _visible_objects(scene, anchor, good, first_hit)
+        good = seen if len(seen) else good
         pick = good[int(rng.integers(len(good)))] if len(good) else int(np.argmax(horizontal))
         target_control.append(centers[pick] + rng.normal(scale=0.15, size=3))
     target_control = np.array(target_control)

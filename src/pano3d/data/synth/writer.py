@@ -1,15 +1,22 @@
-"""Write a `SceneData` to a scene folder in the ScanNet-like layout of docs/data_format.md."""
+"""Write scenes in the ScanNet-like layout of docs/data_format.md: one `SceneData` (`write_scene`) or a
+whole dataset `OUT/scene_XXXX/` generated in parallel worker processes (`generate_dataset`)."""
 
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from tqdm import tqdm
 
 from pano3d.data.io import DEPTH_SCALE, write_jpeg, write_matrix_txt, write_ply, write_png
-from pano3d.data.synth.generate import SceneData
+from pano3d.data.synth.generate import SceneData, generate_scene, scene_seed
+from pano3d.errors import UserError
 from pano3d.utils.atomic import atomic_dir
 
 SCENE_FORMAT = "pano3d-scene-1"
@@ -94,3 +101,82 @@ def write_scene(
             meta["mesh"] = None
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     return folder
+
+
+@dataclass(frozen=True)
+class _SceneJob:
+    out: str
+    seed: int
+    frames: int
+    size: tuple[int, int]
+    image_format: str
+    mesh: bool
+
+
+def scene_name(index: int) -> str:
+    return f"scene_{index:04d}"
+
+
+def _generate_one(job: _SceneJob, index: int) -> str:
+    name = scene_name(index)
+    scene = generate_scene(scene_seed(job.seed, index), job.frames, job.size, name=name)
+    write_scene(
+        scene,
+        Path(job.out) / name,
+        image_format=job.image_format,  # type: ignore[arg-type]
+        mesh_max_edge=0.1 if job.mesh else None,
+        extra_meta={"dataset_seed": job.seed, "index": index},
+    )
+    return name
+
+
+def _check_output(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise UserError(f"output {out} exists and is a file; give a folder path")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output folder {out}: {exc.strerror}; choose another OUT") from None
+    if not os.access(out, os.W_OK):
+        raise UserError(f"output folder {out} is not writable; choose another OUT")
+
+
+def generate_dataset(
+    out: str | Path,
+    scenes: int,
+    frames: int = 24,
+    size: tuple[int, int] = (224, 224),
+    seed: int = 0,
+    workers: int = 1,
+    image_format: Literal["png", "jpg"] = "png",
+    mesh: bool = True,
+    progress: bool = True,
+) -> list[str]:
+    """Write `out/scene_0000 .. scene_{scenes-1}`; scene i uses seed `scene_seed(seed, i)`, so the bytes
+    do not depend on `workers`. size is (width, height). Returns the scene folder names."""
+    if scenes < 1:
+        raise UserError(f"--scenes must be >= 1, got {scenes}")
+    if workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
+    if frames < 1:
+        raise UserError(f"--frames must be >= 1, got {frames}")
+    out = Path(out)
+    _check_output(out)
+    job = _SceneJob(str(out), int(seed), int(frames), (int(size[0]), int(size[1])), image_format, bool(mesh))
+    bar = tqdm(total=scenes, desc="scenes", unit="scene", disable=not progress)
+    names = []
+    try:
+        if workers == 1:
+            for index in range(scenes):
+                names.append(_generate_one(job, index))
+                bar.update()
+        else:
+            context = multiprocessing.get_context("spawn")  # no forked thread state (BLAS, embree)
+            with ProcessPoolExecutor(max_workers=min(workers, scenes), mp_context=context) as pool:
+                futures = [pool.submit(_generate_one, job, index) for index in range(scenes)]
+                for future in as_completed(futures):
+                    names.append(future.result())
+                    bar.update()
+    finally:
+        bar.close()
+    return sorted(names)

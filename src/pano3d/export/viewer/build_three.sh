@@ -8,11 +8,10 @@ here="$(cd "$(dirname "$0")" && pwd)"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 cd "$work"
-npm pack "three@${THREE_VERSION}" >/dev/null
-mkdir -p node_modules/three && tar xzf "three-${THREE_VERSION}.tgz" -C node_modules/three --strip-components=1
-npm install --no-save --no-audit --no-fund "esbuild@${ESBUILD_VERSION}" >/dev/null
+npm pack --silent "three@${THREE_VERSION}" >/dev/null
+npm install --silent --no-save --no-audit --no-fund "./three-${THREE_VERSION}.tgz" "esbuild@${ESBUILD_VERSION}"
 cp "$here/three_entry.js" entry.js
 ./node_modules/.bin/esbuild entry.js --bundle --minify --format=iife --global-name=THREE \
-  --legal-comments=none --banner:js="/* three.js r${THREE_VERSION#0.} (MIT, see LICENSE) + OrbitControls, bundled by esbuild ${ESBUILD_VERSION} from three_entry.js */" \
+  --legal-comments=eof --banner:js="/* three.js ${THREE_VERSION} (MIT, see LICENSE) + OrbitControls, bundled by esbuild ${ESBUILD_VERSION} from three_entry.js */" \
   --outfile="$here/three.bundle.min.js"
 cp node_modules/three/LICENSE "$here/LICENSE"

@@ -1,0 +1,318 @@
+"""The Pano3D training task: model + losses + sequences of labelled frames (paper Sec. 3.3-3.4, A).
+
+Stages (`stage`):
+- `geometry`: geometry loss only, segmentation head frozen and not run (our stand-in for the
+  pretrained reconstruction model the paper starts from);
+- `joint`: L_total = lambda_geo * L_geo + L_sem (the paper's Pano3D, "G + S");
+- `semantic`: segmentation loss only with the geometry decoder trainable ("FT Semantics Only");
+  combine with `model.freeze_decoder` for "Frozen Geo + Sem Head".
+
+Online backbone, two-phase memory training (Fig. A1): k update views are sampled, the update pass
+fills the memory and refines the queries, the render pass runs on all N views from the carried
+query state (stop-gradient); both phases' masks are matched once against the scene-level targets,
+and the geometry loss runs on both phases' pointmaps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+from torch import nn
+from torch.utils.data import Dataset
+
+from pano3d.config import from_dict, to_dict
+from pano3d.data.dataset import SequenceDataset, collate
+from pano3d.data.sampler import SequenceSamplerConfig
+from pano3d.data.transforms import TransformConfig
+from pano3d.losses import (
+    LossConfig,
+    SetCriterion,
+    all_to_all_geometry_loss_from_batch,
+    build_batch_targets,
+    combine_phase_geometry,
+    combine_phase_predictions,
+    online_geometry_loss,
+    plan_two_phase,
+    total_loss,
+    two_phase_geometry_batch,
+    two_phase_targets,
+)
+from pano3d.model import Pano3D
+from pano3d.model.config import Pano3DConfig, pano3d_preset
+from pano3d.train.optim import ParamGroupSpec, group_by_prefix
+from pano3d.train.task import Split, StepOutput
+
+Stage = Literal["geometry", "joint", "semantic"]
+
+
+@dataclass
+class SynthDataConfig:
+    """Procedural scenes for training / validation, generated once into `root` when missing."""
+
+    root: str = "data/synth_train"
+    scenes: int = 64
+    frames: int = 24
+    size: tuple[int, int] = (224, 224)  # (width, height) rendered
+    seed: int = 0
+    workers: int = 2
+
+
+@dataclass
+class Pano3DTaskConfig:
+    """model: a Pano3D preset name; model_overrides: keys of Pano3DConfig replaced on top of it.
+    init_from: a model folder (Pano3D or backbone-only) whose weights start the run.
+    text_encoder / text_template: the text space of the class matrix C (see pano3d.text).
+    """
+
+    stage: Stage = "joint"
+    model: str = "tiny"
+    model_overrides: dict[str, Any] = field(default_factory=dict)
+    init_from: str = ""
+    text_encoder: str = "minilm"
+    text_template: str = "{}"
+    losses: LossConfig = field(default_factory=LossConfig)
+    train_data: SynthDataConfig = field(default_factory=SynthDataConfig)
+    val_data: SynthDataConfig = field(
+        default_factory=lambda: SynthDataConfig(root="data/synth_val", scenes=4, seed=1_000_003)
+    )
+    sampler: SequenceSamplerConfig = field(default_factory=SequenceSamplerConfig)
+    transform: TransformConfig = field(default_factory=TransformConfig)
+    sequences_per_scene: int = 4
+    data_seed_offset: int = 0
+
+    def validate(self) -> None:
+        if self.init_from and not Path(self.init_from).exists():
+            from pano3d.model.io import resolve_model_path
+
+            resolve_model_path(self.init_from)
+
+
+def _merge(base: dict, overrides: dict) -> dict:
+    out = dict(base)
+    for key, value in overrides.items():
+        out[key] = (
+            _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        )
+    return out
+
+
+class TwoPhaseModel(nn.Module):
+    """Wraps `Pano3D` so that one `forward` runs a whole training step's passes (DDP needs that)."""
+
+    def __init__(self, model: Pano3D, stage: Stage) -> None:
+        super().__init__()
+        self.model = model
+        self.stage = stage
+
+    def forward(self, images: torch.Tensor, update_views: torch.Tensor | None = None):
+        """images (B, N, 3, H, W) in [0, 1] -> (update output, render output) or (output, None)."""
+        model = self.model
+        if model.config.backbone == "all_to_all":
+            if self.stage == "geometry":
+                return model.backbone(images), None
+            return model.forward_all(images), None
+        update_images = images[:, update_views]
+        if self.stage == "geometry":
+            backbone = model.backbone
+            memory, update_geo = backbone.update(backbone.encode(update_images))
+            return update_geo, backbone.render(backbone.encode(images), memory)
+        memory, update = model.update(update_images)
+        render = model.render(images, memory, update.segmentation.queries, detach_queries=True)
+        return update, render
+
+
+def _layers(segmentation) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    return list(segmentation.aux) + [(segmentation.class_logits, segmentation.mask_logits)]
+
+
+class Pano3DTask:
+    config_class = Pano3DTaskConfig
+
+    def __init__(self, config: Pano3DTaskConfig) -> None:
+        self.config = config
+        self._criterion: SetCriterion | None = None
+        self._class_names: list[str] | None = None
+        self._thing: list[bool] | None = None
+
+    # ------------------------------------------------------------------ model
+    def model_config(self) -> Pano3DConfig:
+        base = to_dict(pano3d_preset(self.config.model))
+        return from_dict(Pano3DConfig, _merge(base, self.config.model_overrides))
+
+    def build_model(self) -> nn.Module:
+        from pano3d.text.cache import embed_texts
+
+        cfg = self.model_config()
+        names, things = self._classes()
+        cfg.head.num_classes = len(names)
+        cfg.head.class_names = list(names)
+        cfg.head.thing_classes = list(things)
+        cfg.head.text_encoder = self.config.text_encoder
+        cfg.head.text_template = self.config.text_template
+        if cfg.head.class_head == "text":
+            cfg.head.text_dim = int(embed_texts(names[:1], self.config.text_encoder).shape[1])
+        if self.config.init_from:
+            model = Pano3D.from_pretrained(self.config.init_from, head=cfg.head)
+            model.config.freeze_encoder, model.config.freeze_decoder = cfg.freeze_encoder, cfg.freeze_decoder
+        else:
+            model = Pano3D(cfg)
+        if cfg.head.class_head == "text":
+            embeddings = embed_texts(names, self.config.text_encoder, self.config.text_template)
+            model.set_class_embeddings(
+                embeddings, names, thing_classes=things, text_encoder=self.config.text_encoder
+            )
+        model.set_trainable(
+            encoder=not cfg.freeze_encoder,
+            decoder=not cfg.freeze_decoder,
+            head=self.config.stage != "geometry",
+        )
+        return TwoPhaseModel(model, self.config.stage)
+
+    def _classes(self) -> tuple[list[str], list[bool]]:
+        if self._class_names is None:
+            from pano3d.data.synth.classes import CLASS_NAMES, THING_CLASSES
+
+            self._class_names, self._thing = list(CLASS_NAMES), list(THING_CLASSES)
+        return self._class_names, self._thing
+
+    def parameter_groups(self, model: nn.Module) -> list[ParamGroupSpec]:
+        return group_by_prefix(
+            model,
+            {
+                "bridge": ["model.head.bridge."],
+                "segmentation": ["model.head.decoder."],
+                "geometry_decoder": [
+                    "model.backbone.decoder.",
+                    "model.backbone.head",
+                    "model.backbone.point",
+                    "model.backbone.conf",
+                    "model.backbone.camera",
+                    "model.backbone.register",
+                ],
+            },
+        )
+
+    # ------------------------------------------------------------------ data
+    def _ensure_scenes(self, data: SynthDataConfig) -> Path:
+        from pano3d.data.reader import list_scene_folders
+
+        root = Path(data.root)
+        existing = list_scene_folders(root) if root.is_dir() else []
+        if len(existing) < data.scenes:
+            from pano3d.data.synth.writer import generate_dataset
+
+            generate_dataset(
+                root,
+                scenes=data.scenes,
+                frames=data.frames,
+                size=data.size,
+                seed=data.seed,
+                workers=data.workers,
+            )
+        return root
+
+    def build_dataset(self, split: Split) -> Dataset:
+        data = self.config.train_data if split == "train" else self.config.val_data
+        root = self._ensure_scenes(data)
+        return SequenceDataset.from_folder(
+            root,
+            sampler=self.config.sampler,
+            transform=self.config.transform if split == "train" else None,
+            sequences_per_scene=self.config.sequences_per_scene if split == "train" else 1,
+        )
+
+    def collate(self, samples: list[dict]) -> dict:
+        return collate(samples)
+
+    # ------------------------------------------------------------------ loss
+    def criterion(self, num_classes: int) -> SetCriterion:
+        if self._criterion is None:
+            self._criterion = SetCriterion(num_classes, self.config.losses.set_criterion)
+        return self._criterion
+
+    def training_step(self, model: nn.Module, batch: dict, step: int) -> StepOutput:
+        inner = model.module.model if hasattr(model, "module") else model.model
+        generator = torch.Generator().manual_seed(1_000_003 * (step + 1) + self.config.data_seed_offset)
+        losses_cfg = self.config.losses
+        stage = self.config.stage
+        metrics: dict[str, float] = {}
+        named: dict[str, torch.Tensor] = {}
+        if inner.config.backbone == "online":
+            plan = plan_two_phase(batch, losses_cfg.two_phase, generator)
+            update, render = model(batch["images"], plan.update_views)
+            geo_batch = two_phase_geometry_batch(batch, plan)
+            update_geo = update if stage == "geometry" else update.geometry
+            render_geo = render if stage == "geometry" else render.geometry
+            geometry = combine_phase_geometry(update_geo, render_geo)
+            if stage != "semantic":
+                geo = online_geometry_loss(
+                    geometry.points,
+                    geometry.local_points,
+                    geometry.conf,
+                    geo_batch["depth"],
+                    geo_batch["intrinsics"],
+                    geo_batch["camera_poses"],
+                    view_valid=plan.view_valid,
+                    config=losses_cfg.online,
+                )
+                named["geometry"] = losses_cfg.lambda_geo * geo["loss_geo"]
+            if stage != "geometry":
+                layers = combine_phase_predictions(_layers(update.segmentation), _layers(render.segmentation))
+                targets = two_phase_targets(batch, plan)
+                sem = self.criterion(inner.config.head.num_classes)(layers, targets, generator)
+                named["semantic"] = sem.total
+            metrics["render_views_masked"] = float((~plan.view_valid).float().mean())
+        else:
+            output, _ = model(batch["images"])
+            geometry = output if stage == "geometry" else output.geometry
+            if stage != "semantic":
+                geo = all_to_all_geometry_loss_from_batch(geometry, batch, losses_cfg.all_to_all)
+                named["geometry"] = losses_cfg.lambda_geo * geo["loss_geo"]
+            if stage != "geometry":
+                sem = self.criterion(inner.config.head.num_classes)(
+                    _layers(output.segmentation), build_batch_targets(batch), generator
+                )
+                named["semantic"] = sem.total
+        if "geometry" in named and "semantic" in named:
+            loss = total_loss(
+                named["geometry"] / losses_cfg.lambda_geo, named["semantic"], losses_cfg.lambda_geo
+            )
+        else:
+            loss = sum(named.values())
+        for key, value in named.items():
+            metrics[f"loss_{key}"] = float(value.detach())
+        return StepOutput(loss, metrics, named)
+
+    # ------------------------------------------------------------------ eval / export
+    def evaluate(self, model: nn.Module, device: torch.device) -> dict[str, float]:
+        """Validation losses (same step function, no gradient) over the validation scenes."""
+        dataset = self.build_dataset("val")
+        totals: dict[str, float] = {}
+        with torch.no_grad():
+            for index in range(len(dataset)):
+                batch = _to_device(self.collate([dataset[index]]), device)
+                out = self.training_step(model, batch, step=10_000_000 + index)
+                for key, value in out.metrics.items():
+                    if key.startswith("loss_"):
+                        totals[f"val_{key}"] = totals.get(f"val_{key}", 0.0) + value / len(dataset)
+        return totals
+
+    def export(self, model: nn.Module, path: Path) -> None:
+        inner = model.module.model if hasattr(model, "module") else model.model
+        folder = Path(path)
+        if folder.suffix == ".safetensors":
+            folder = folder.with_suffix("")
+        inner.save_pretrained(folder)
+
+
+def _to_device(value: Any, device: torch.device) -> Any:
+    if torch.is_tensor(value):
+        return value.to(device)
+    if isinstance(value, dict):
+        return {k: _to_device(v, device) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_to_device(v, device) for v in value]
+    return value
