@@ -2,22 +2,25 @@
 #   pano3d train configs/synth_small_stage2.yaml
 # The Sec. 4.1 loss balance: L = lambda_geo * L_geo + L_sem with lambda_geo = 10.
 run_dir: runs/synth_small_stage2
-steps: 8000
+steps: 3000
 seed: 0
 device: auto
-precision: auto
-eval_every: 1000
+precision: fp32                  # measured: bf16 autocast is not faster at this model size (benchmarks/NOTES.md)
+eval_every: 500
 task:
   name: pano3d
   options:
     stage: joint
     model: small
     init_from: runs/synth_small_stage1/model   # the stage-1 export (a model folder)
-    losses: {lambda_geo: 10.0}
-    train_data: {root: data/synth_small, scenes: 64, frames: 24, size: [224, 224], seed: 0}
-    val_data: {root: data/synth_small_val, scenes: 4, frames: 24, size: [224, 224], seed: 1000003}
+    losses:
+      lambda_geo: 10.0
+      set_criterion: {num_points: 4096, match_num_points: 4096}   # CPU budget (Mask2Former: 12544)
+      two_phase: {num_update_views: 4}
+    train_data: {root: data/synth_small, scenes: 96, frames: 24, size: [160, 160], seed: 0, workers: 2}
+    val_data: {root: data/synth_small_val, scenes: 4, frames: 24, size: [160, 160], seed: 1000003}
     sampler: {num_frames: 8, subsample: 1, min_stride: 1, max_stride: 2}
-    transform: {size: [224, 224], crop: random}
+    transform: {size: [160, 160], crop: random}
     sequences_per_scene: 4
 optim:
   lr: 1.0e-4
@@ -33,7 +36,7 @@ schedule:
   decay_factor: 0.5
 data:
   batch_size: 2
-  num_workers: 2
+  num_workers: 1
 checkpoint:
   every: 500
   keep_last: 2

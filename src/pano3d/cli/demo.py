@@ -1,17 +1,117 @@
-"""`pano3d demo` (not yet available)."""
+"""`pano3d demo [-o OUT]`: the whole system on a held-out procedural scene, offline, on CPU.
+
+1. generates a scene with a seed that no training run used (procedural room, exact ground truth);
+2. runs the full prediction (reconstruction + panoptic segmentation) with the model;
+3. writes every output and the viewer;
+4. evaluates against the scene's ground truth (UNITE mesh, IGGT voxel and PQ protocols) and
+   prints the metrics.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+import time
+from pathlib import Path
 
 from pano3d.errors import UserError
 
-HELP = "demo (not yet available in this version)"
+HELP = "run the embedded default model on a held-out procedural scene and print its metrics"
+DEFAULT_MODEL = "pano3d-synth-small"
+# scene seeds of the demo: scene_seed(DEMO_SEED_BASE, i); training recipes use bases 0 (train)
+# and 1_000_003 (validation), and the held-out evaluation uses 2_000_029.
+DEMO_SEED_BASE = 3_000_017
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rest", nargs=argparse.REMAINDER)
+    parser.add_argument("-o", "--output", default="pano3d_demo", help="output folder (default ./pano3d_demo)")
+    parser.add_argument(
+        "--model", default=DEFAULT_MODEL, help=f"model folder or name (default {DEFAULT_MODEL})"
+    )
+    parser.add_argument("--scene", type=int, default=0, help="which held-out demo scene (default 0)")
+    parser.add_argument("--frames", type=int, default=24, help="frames of the demo scene (default 24)")
+    parser.add_argument("--size", default=None, help="render size WxH (default: the model's resolution)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--dtype", choices=("auto", "fp32", "bf16"), default="auto")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _load_model(name: str, device: str):
+    from pano3d.model import Pano3D
+    from pano3d.model.io import available_model_names
+
+    if name == DEFAULT_MODEL and DEFAULT_MODEL not in available_model_names() and not Path(name).exists():
+        raise UserError(
+            f"the embedded default model '{DEFAULT_MODEL}' is not available in this installation; "
+            "pass --model FOLDER (a model trained with configs/synth_small_stage2.yaml)"
+        )
+    return Pano3D.from_pretrained(name, device=device)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise UserError("'pano3d demo' is not yet available in this version")
+    from pano3d.cli.eval import main_eval
+    from pano3d.data.synth.generate import generate_scene, parse_size, scene_seed
+    from pano3d.data.synth.writer import write_scene
+    from pano3d.inference.inputs import InputFrames
+    from pano3d.inference.predictor import PredictOptions, Predictor
+    from pano3d.utils.atomic import atomic_dir
+
+    start = time.perf_counter()
+    if args.frames < 2:
+        raise UserError(f"--frames must be >= 2, got {args.frames}")
+    if args.scene < 0:
+        raise UserError(f"--scene must be >= 0, got {args.scene}")
+    model = _load_model(args.model, args.device)
+    side = model.default_resolution
+    size = parse_size(args.size) if args.size else (side, side)
+    seed = scene_seed(DEMO_SEED_BASE, args.scene)
+    say = (lambda msg: None) if args.quiet else (lambda msg: sys.stdout.write(msg + "\n"))
+    size_text = f"{size[0]}x{size[1]}"
+    say(f"[1/4] generating held-out scene {args.scene} (seed {seed}, {args.frames} frames at {size_text})")
+    scene = generate_scene(seed, frames=args.frames, size=size, name=f"demo_{args.scene:04d}")
+    out = Path(args.output)
+    with atomic_dir(out) as tmp:
+        write_scene(scene, tmp / "scene" / scene.name)
+        say(f"[2/4] predicting with {args.model} on {args.device}")
+        options = PredictOptions(device=args.device, precision=args.dtype, progress=not args.quiet)
+        frames = InputFrames(list(scene.images), [str(i) for i in range(len(scene.images))])
+        prediction = Predictor(model, options).predict(frames)
+        say("[3/4] writing the point cloud, label maps, COLMAP model, GLB files and viewer")
+        prediction.save(tmp / "prediction" / scene.name)
+        say("[4/4] evaluating against the scene's ground truth")
+        main_eval(
+            ["--data", str(tmp / "scene"), "--pred", str(tmp / "prediction"), "--protocol", "all",
+             "-o", str(tmp / "metrics.json"), "--quiet"]
+        )  # fmt: skip
+    _print_summary(out, scene.name, time.perf_counter() - start)
+    return 0
+
+
+def _print_summary(out: Path, scene: str, seconds: float) -> None:
+    import json
+
+    report = json.loads((out / "metrics.json").read_text())
+    agg = report.get("aggregate", {})
+    unite, iggt, pq = agg.get("unite", {}), agg.get("iggt", {}), agg.get("pq", {})
+    # IoU / AP / PQ are stored as fractions and shown in percent; AbsRel is stored in percent
+    # (IGGT convention) and shown as a fraction like the targets in docs/results.md
+    rows = [
+        ("2D mIoU", _scaled(iggt.get("miou2d"), 100), "%"),
+        ("mesh mIoU3D (UNITE)", _scaled(unite.get("miou3d"), 100), "%"),
+        ("class-agnostic AP50 (UNITE)", _scaled(unite.get("instance_agnostic", {}).get("ap50"), 100), "%"),
+        ("per-view depth AbsRel", _scaled(iggt.get("depth_abs_rel"), 0.01), ""),
+        ("voxel mIoU3D (IGGT)", _scaled(iggt.get("miou3d_voxel"), 100), "%"),
+        ("PQ", _scaled(pq.get("pq"), 100), "%"),
+    ]
+    sys.stdout.write(f"\nmetrics on held-out scene {scene}:\n")
+    for name, value, unit in rows:
+        text = "n/a" if value is None else (f"{value:.1f} {unit}" if unit else f"{value:.3f}")
+        sys.stdout.write(f"  {name:<30}{text:>10}\n")
+    sys.stdout.write(
+        f"\noutputs: {out}/prediction/{scene}/ (open viewer.html in a browser)\n"
+        f"metrics: {out}/metrics.json   time: {seconds:.1f} s\n"
+    )
+
+
+def _scaled(value, factor: float):
+    return None if value is None else float(value) * factor

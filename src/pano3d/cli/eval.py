@@ -141,8 +141,8 @@ def _run_protocols(args: argparse.Namespace) -> int:
     if args.frame_count < 1:
         raise UserError("--frame-count must be >= 1")
     protocols = ("unite", "iggt", "pq") if args.protocol == "all" else (args.protocol,)
+    shard = _parse_shard(args.shard)  # check every argument before reading any file
     scenes = list_scenes(args.data)
-    shard = _parse_shard(args.shard)
     if shard:
         scenes = scenes[shard[0] :: shard[1]]
     model_predict = _model_predictions(args.model) if args.model else None
@@ -204,3 +204,10 @@ def run(args: argparse.Namespace) -> int:
     if args.merge:
         return _run_merge(args)
     return _run_protocols(args)
+
+
+def main_eval(argv: list[str]) -> int:
+    """Run `pano3d eval` with these arguments from Python (used by `pano3d demo`)."""
+    parser = argparse.ArgumentParser(prog="pano3d eval")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))

@@ -111,7 +111,7 @@ def _class_info(scene_dir: Path, classes_override: str | None):
 
 
 def _read_mesh(scene_dir: Path, offset: int):
-    candidates = sorted(scene_dir.glob("*_labels.ply"))
+    candidates = sorted(scene_dir.glob("*labels.ply"))  # ScanNet: <scene>_vh_clean_2.labels.ply
     if not candidates:
         return None, None, None
     import trimesh

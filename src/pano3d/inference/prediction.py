@@ -18,6 +18,7 @@ to the frame size. rel_t is in [0, K]; it exceeds 1 only where several queries' 
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,6 +95,8 @@ class Prediction:
     logit_scale: float | None = None
     notes: list[str] = field(default_factory=list)
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
+    text_encoder: str = ""
+    text_template: str = "{}"
 
     def __post_init__(self) -> None:
         self.validate()
@@ -184,6 +187,16 @@ class Prediction:
         """Relevance of the points selected by `valid` (N, H, W) bool -> (T, P), P = valid.sum()."""
         return self.relevance(text_embeddings)[:, valid]
 
+    def query(self, texts: list[str], encoder: str | None = None) -> np.ndarray:
+        """Open-vocabulary relevance of free texts -> (T, N, H, W), embedded with the text encoder
+        the model was trained against (recorded at predict time) unless `encoder` is given."""
+        from pano3d.text.cache import embed_texts
+
+        spec = encoder or self.text_encoder
+        if not spec:
+            raise UserError("this prediction does not record its text encoder; pass one (e.g. minilm)")
+        return self.relevance(embed_texts(list(texts), spec, self.text_template))
+
     # ------------------------------------------------------------------ persistence
 
     def save(self, out_dir: str | Path, options: Any = None) -> Path:
@@ -212,6 +225,8 @@ class Prediction:
             "segments_json": np.array(json.dumps([s.to_dict() for s in self.segments])),
             "notes": np.array(self.notes, dtype=np.str_),
             "min_confidence": np.array(self.min_confidence, np.float64),
+            "text_encoder": np.array(self.text_encoder, dtype=np.str_),
+            "text_template": np.array(self.text_template, dtype=np.str_),
         }
         optional = {
             "query_embeddings": (self.query_embeddings, np.float32),
@@ -235,7 +250,7 @@ class Prediction:
         try:
             with np.load(npz_path, allow_pickle=False) as data:
                 arrays = {key: data[key] for key in data.files}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # truncated / not a zip
             raise UserError(f"cannot read {npz_path}: {exc}; re-run 'pano3d predict' to rewrite it") from None
         version = int(arrays.get("format_version", -1))
         if version != FORMAT_VERSION:
@@ -261,6 +276,8 @@ class Prediction:
                 logit_scale=logit_scale,
                 notes=[str(s) for s in arrays["notes"]],
                 min_confidence=float(arrays.get("min_confidence", DEFAULT_MIN_CONFIDENCE)),
+                text_encoder=str(arrays.get("text_encoder", "")),
+                text_template=str(arrays.get("text_template", "{}")),
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise UserError(

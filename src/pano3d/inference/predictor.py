@@ -151,9 +151,12 @@ class Predictor:
                 outputs = self._run_online(tensor, notes)
             else:
                 outputs = self._run_all_to_all(tensor, notes)
-        return build_prediction(
+        prediction = build_prediction(
             outputs, resized, list(names), self.class_names, self.is_thing, self.options.postprocess, notes
         )
+        prediction.text_encoder = self.model.config.head.text_encoder or ""
+        prediction.text_template = getattr(self.model.config.head, "text_template", "{}") or "{}"
+        return prediction
 
     def _run_online(self, images: torch.Tensor, notes: list[str]) -> ModelOutputs:
         num_frames = images.shape[1]
@@ -219,3 +222,31 @@ class Predictor:
 def predict(model, frames, options: PredictOptions | None = None) -> Prediction:
     """Convenience wrapper: `Predictor(model, options).predict(frames)`."""
     return Predictor(model, options).predict(frames)
+
+
+_EVAL_PREDICTORS: dict[str, Predictor] = {}
+
+
+def predict_for_eval(model, scene_dir, options: PredictOptions | None = None) -> dict:
+    """Predict on the `color/` frames of a scene folder and return the arrays of a
+    `predictions.npz` (what `pano3d eval --model` consumes). `model` is a Pano3D or a name / path."""
+    from pathlib import Path
+
+    from pano3d.inference.inputs import collect_inputs
+
+    if isinstance(model, (str, Path)):
+        key = str(model)
+        if key not in _EVAL_PREDICTORS:
+            from pano3d.model import Pano3D
+
+            _EVAL_PREDICTORS[key] = Predictor(
+                Pano3D.from_pretrained(key), options or PredictOptions(progress=False)
+            )
+        predictor = _EVAL_PREDICTORS[key]
+    else:
+        predictor = Predictor(model, options or PredictOptions(progress=False))
+    color = Path(scene_dir) / "color"
+    if not color.is_dir():
+        raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")
+    frames = collect_inputs([color])
+    return predictor.predict(frames).to_npz_arrays()

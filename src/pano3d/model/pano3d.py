@@ -251,6 +251,28 @@ class Pano3D(nn.Module):
         if text_template is not None:
             self.config.head.text_template = text_template
 
+    # ----------------------------------------------------------------- prediction
+    def predict(self, images, options=None, **kwargs):
+        """Images -> `Prediction` (labelled point cloud, cameras, label maps, query data).
+
+        images: a list of (H, W, 3) uint8 arrays, an (N, H, W, 3) uint8 array, file / folder / video
+        paths, or `InputFrames`. Keyword arguments set `PredictOptions` fields (keyframes,
+        render_chunk, resolution, device, precision, classes, ...).
+        """
+        from dataclasses import replace
+
+        from pano3d.inference.inputs import InputFrames, collect_inputs
+        from pano3d.inference.predictor import PredictOptions, Predictor
+
+        options = replace(options or PredictOptions(progress=False), **kwargs)
+        if isinstance(images, (str, Path)) or (
+            isinstance(images, (list, tuple)) and images and isinstance(images[0], (str, Path))
+        ):
+            images = collect_inputs([images] if isinstance(images, (str, Path)) else list(images))
+        elif not isinstance(images, InputFrames):
+            images = list(np.asarray(images)) if isinstance(images, np.ndarray) else list(images)
+        return Predictor(self, options).predict(images)
+
     # ----------------------------------------------------------------- folders
     @classmethod
     def from_pretrained(

@@ -1,0 +1,106 @@
+"""`pano3d predict / query / eval --model / demo` end to end with random-weight tiny models."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from PIL import Image
+
+from pano3d.cli.main import main
+from pano3d.data.synth.generate import generate_scene
+from pano3d.inference.prediction import Prediction
+from pano3d.model import Pano3D
+from pano3d.model.config import pano3d_preset
+
+
+@pytest.fixture(scope="module")
+def assets(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    torch.manual_seed(0)
+    Pano3D(pano3d_preset("tiny")).save_pretrained(root / "online")
+    torch.manual_seed(0)
+    Pano3D(pano3d_preset("tiny_all_to_all")).save_pretrained(root / "all_to_all")
+    scene = generate_scene(11, frames=6, size=(64, 48))
+    images = root / "images"
+    images.mkdir()
+    for i, image in enumerate(scene.images):
+        Image.fromarray(image).save(images / f"frame_{i}.png")
+    return root
+
+
+def _predict(assets, model: str, out, *extra) -> None:
+    argv = ["predict", str(assets / "images"), "-o", str(out), "--model", str(assets / model), "--quiet"]
+    assert main([*argv, *extra]) == 0
+
+
+@pytest.mark.parametrize("model, extra", [("online", ["--resolution", "64"]), ("all_to_all", [])])
+def test_predict_outputs_are_consistent(assets, tmp_path, model, extra):
+    out = tmp_path / "out"
+    _predict(assets, model, out, *extra)
+    pred = Prediction.load(out)
+    n, h, w = pred.confidence.shape
+    assert n == 6 and pred.frame_names == [f"frame_{i}" for i in range(6)]
+    kept = pred.confidence >= pred.min_confidence
+    cloud = trimesh.load(out / "points.ply", process=False)
+    assert len(cloud.vertices) == int(kept.sum())
+    vertex = cloud.metadata["_ply_raw"]["vertex"]["data"]
+    np.testing.assert_array_equal(np.asarray(vertex["instance"]), pred.instance[kept])
+    np.testing.assert_array_equal(np.asarray(vertex["semantic"]), pred.semantic[kept])
+    np.testing.assert_allclose(np.asarray(cloud.vertices), pred.points[kept], rtol=1e-6)
+    segment_ids = {s["id"] for s in json.loads((out / "segments.json").read_text())["segments"]}
+    assert set(np.unique(pred.instance)) - {0} <= segment_ids  # one id space for all frames
+    for i, name in enumerate(pred.frame_names):
+        rgb = np.asarray(Image.open(out / "panoptic" / f"{name}.png").convert("RGB")).astype(np.int64)
+        assert rgb.shape[:2] == (h, w)
+    images_txt = (out / "colmap" / "sparse" / "0" / "images.txt").read_text().splitlines()
+    assert sum(1 for line in images_txt if line and not line.startswith("#")) >= n
+    assert (out / "viewer.html").stat().st_size > 10_000
+
+
+def test_query_gives_text_dependent_relevance(assets, tmp_path):
+    out = tmp_path / "out"
+    _predict(assets, "online", out, "--resolution", "64")
+    assert main(["query", str(out), "chair", "a wooden floor"]) == 0
+    with np.load(out / "query" / "relevance.npz") as data:
+        relevance = data["relevance"].astype(np.float32)
+    assert relevance.shape[:2] == (2, 6)
+    assert not np.allclose(relevance[0], relevance[1])
+    assert "Query" in (out / "viewer.html").read_text() or "query" in (out / "viewer.html").read_text()
+
+
+def test_python_api_predict_and_query(assets):
+    model = Pano3D.from_pretrained(assets / "online")
+    scene = generate_scene(12, frames=4, size=(64, 48))
+    pred = model.predict(list(scene.images), resolution=64)
+    assert pred.num_frames == 4 and pred.points.shape == (4, 64, 64, 3)
+    relevance = pred.query(["sofa", "ceiling lamp"])
+    assert relevance.shape == (2, 4, 64, 64)
+    assert not np.allclose(relevance[0], relevance[1])
+    again = model.predict(list(scene.images), resolution=64)
+    np.testing.assert_array_equal(pred.points, again.points)  # deterministic
+
+
+def test_eval_with_model_and_demo(assets, tmp_path):
+    data = tmp_path / "data"
+    assert main(["synth", str(data), "--scenes", "1", "--frames", "4", "--size", "64x64", "--quiet"]) == 0
+    report_path = tmp_path / "metrics.json"
+    argv = ["eval", "--data", str(data), "--model", str(assets / "online"), "--protocol", "all"]
+    assert main([*argv, "-o", str(report_path), "--quiet"]) == 0
+    report = json.loads(report_path.read_text())
+    assert {"unite", "iggt", "pq"} <= set(report["aggregate"])
+    demo = tmp_path / "demo"
+    assert main(["demo", "--model", str(assets / "online"), "-o", str(demo), "--frames", "4", "--quiet"]) == 0
+    assert (demo / "metrics.json").is_file()
+    assert (demo / "prediction" / "demo_0000" / "viewer.html").is_file()
+
+
+def test_demo_without_embedded_model_is_a_clear_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("pano3d.model.io.available_model_names", lambda: [])
+    assert main(["demo", "-o", str(tmp_path / "demo")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pano3d-synth-small" in err[0]
+    assert not (tmp_path / "demo").exists()
