@@ -55,10 +55,23 @@ def test_predict_outputs_are_consistent(assets, tmp_path, model, extra):
     assert set(np.unique(pred.instance)) - {0} <= segment_ids  # one id space for all frames
     for i, name in enumerate(pred.frame_names):
         rgb = np.asarray(Image.open(out / "panoptic" / f"{name}.png").convert("RGB")).astype(np.int64)
-        assert rgb.shape[:2] == (h, w)
+        ids = rgb[..., 0] + 256 * rgb[..., 1] + 65536 * rgb[..., 2]  # COCO rgb2id
+        np.testing.assert_array_equal(ids, pred.instance[i])  # panoptic id = segment id of every frame
     images_txt = (out / "colmap" / "sparse" / "0" / "images.txt").read_text().splitlines()
     assert sum(1 for line in images_txt if line and not line.startswith("#")) >= n
     assert (out / "viewer.html").stat().st_size > 10_000
+
+
+def test_predict_with_a_class_file_and_voxel_size(assets, tmp_path):
+    classes = tmp_path / "classes.txt"
+    classes.write_text("armchair\nrice cooker\nparquet\n", encoding="utf-8")
+    out = tmp_path / "out"
+    _predict(assets, "online", out, "--resolution", "64", "--classes", str(classes), "--voxel-size", "0.5")
+    pred = Prediction.load(out)
+    assert pred.class_names == ["armchair", "rice cooker", "parquet"]
+    assert pred.semantic.max() < 3
+    cloud = trimesh.load(out / "points.ply", process=False)
+    assert 0 < len(cloud.vertices) < int((pred.confidence >= pred.min_confidence).sum())
 
 
 def test_query_gives_text_dependent_relevance(assets, tmp_path):

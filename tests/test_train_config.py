@@ -65,8 +65,8 @@ def test_recipe_task_options_fit_the_pano3d_task_config(name):
 
     options = dict(load_config(TrainConfig, CONFIGS / f"{name}.yaml").task.options)
     options.pop("init_from", None)  # names a run / weights folder that exists only after training
-    real = options.pop("real_data", None)  # proposed option: real datasets (pano3d.data.real)
-    from_dict(Pano3DTaskConfig, options, prefix="task.options")
+    task_options = from_dict(Pano3DTaskConfig, options, prefix="task.options")
     if name.startswith("paper"):
-        real = from_dict(RealDataConfig, real, prefix="task.options.real_data")
+        real = task_options.real_data
+        assert isinstance(real, RealDataConfig)
         assert real.num_frames == 15 and real.max_stride == 4 and real.min_stride == 1

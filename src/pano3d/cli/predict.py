@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-confidence", type=float, help="drop points below this confidence in exports")
     parser.add_argument("--object-threshold", type=float, help="minimum class score of an instance")
     parser.add_argument("--mask-threshold", type=float, help="mask probability threshold")
+    parser.add_argument("--voxel-size", type=float, help="keep one point per voxel of this size in exports")
+    parser.add_argument("--no-colmap", action="store_true", help="skip the COLMAP export")
+    parser.add_argument("--no-glb", action="store_true", help="skip the GLB exports")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -102,7 +105,11 @@ def run(args: argparse.Namespace) -> int:
     options = build_options(args)
     frames = collect_inputs(args.inputs, every=args.every, fps=args.fps, max_frames=args.max_frames)
     model = load_model(args.model, args.device)
+    from pano3d.export.writer import ExportOptions
+
+    export = ExportOptions(voxel_size=args.voxel_size, colmap=not args.no_colmap, glb=not args.no_glb)
+    export.validate()
     prediction = Predictor(model, options).predict(frames)
-    out = prediction.save(args.output)
+    out = prediction.save(args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)
     return 0

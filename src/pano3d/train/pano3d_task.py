@@ -25,8 +25,10 @@ from torch.utils.data import Dataset
 
 from pano3d.config import from_dict, to_dict
 from pano3d.data.dataset import SequenceDataset, collate
+from pano3d.data.real import RealDataConfig
 from pano3d.data.sampler import SequenceSamplerConfig
 from pano3d.data.transforms import TransformConfig
+from pano3d.errors import UserError
 from pano3d.losses import (
     LossConfig,
     SetCriterion,
@@ -46,6 +48,13 @@ from pano3d.train.optim import ParamGroupSpec, group_by_prefix
 from pano3d.train.task import Split, StepOutput
 
 Stage = Literal["geometry", "joint", "semantic"]
+# dataset -> the class set its reader maps labels to
+_REAL_CLASS_SETS = {
+    "scannet": lambda cfg: cfg.scannet.classes,
+    "scannet200": lambda cfg: "scannet200",
+    "scannetpp": lambda cfg: "scannetpp100",
+    "hypersim": lambda cfg: "nyu40",
+}
 
 
 @dataclass
@@ -78,6 +87,8 @@ class Pano3DTaskConfig:
     val_data: SynthDataConfig = field(
         default_factory=lambda: SynthDataConfig(root="data/synth_val", scenes=4, seed=1_000_003)
     )
+    real_data: RealDataConfig | None = None  # train on ScanNet / ScanNet200 / ScanNet++ / HyperSim instead
+    real_val_data: RealDataConfig | None = None
     sampler: SequenceSamplerConfig = field(default_factory=SequenceSamplerConfig)
     transform: TransformConfig = field(default_factory=TransformConfig)
     sequences_per_scene: int = 4
@@ -172,10 +183,19 @@ class Pano3DTask:
         return TwoPhaseModel(model, self.config.stage)
 
     def _classes(self) -> tuple[list[str], list[bool]]:
+        """The class list of the training data: the procedural classes, or the real dataset's set."""
         if self._class_names is None:
-            from pano3d.data.synth.classes import CLASS_NAMES, THING_CLASSES
+            if self.config.real_data is not None:
+                from pano3d.classes import load_class_set
 
-            self._class_names, self._thing = list(CLASS_NAMES), list(THING_CLASSES)
+                class_set = load_class_set(
+                    _REAL_CLASS_SETS[self.config.real_data.dataset](self.config.real_data)
+                )
+                self._class_names, self._thing = list(class_set.names), list(class_set.thing_mask)
+            else:
+                from pano3d.data.synth.classes import CLASS_NAMES, THING_CLASSES
+
+                self._class_names, self._thing = list(CLASS_NAMES), list(THING_CLASSES)
         return self._class_names, self._thing
 
     def parameter_groups(self, model: nn.Module) -> list[ParamGroupSpec]:
@@ -215,6 +235,13 @@ class Pano3DTask:
         return root
 
     def build_dataset(self, split: Split) -> Dataset:
+        real = self.config.real_data if split == "train" else self.config.real_val_data
+        if real is not None:
+            from pano3d.data.real import build_real_dataset
+
+            return build_real_dataset(real)
+        if split == "val" and self.config.real_data is not None:
+            raise UserError("task.options.real_val_data is needed to evaluate a run on real data")
         data = self.config.train_data if split == "train" else self.config.val_data
         root = self._ensure_scenes(data)
         return SequenceDataset.from_folder(
@@ -300,12 +327,12 @@ class Pano3DTask:
                         totals[f"val_{key}"] = totals.get(f"val_{key}", 0.0) + value / len(dataset)
         return totals
 
-    def export(self, model: nn.Module, path: Path) -> None:
+    def export(self, model: nn.Module, path: Path) -> Path:
         inner = model.module.model if hasattr(model, "module") else model.model
         folder = Path(path)
         if folder.suffix == ".safetensors":
             folder = folder.with_suffix("")
-        inner.save_pretrained(folder)
+        return inner.save_pretrained(folder)
 
 
 def _to_device(value: Any, device: torch.device) -> Any:

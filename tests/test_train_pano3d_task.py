@@ -1,0 +1,72 @@
+"""The Pano3D training task: a short seeded run of the tiny model lowers both losses markedly."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from pano3d.train.config import TrainConfig
+from pano3d.train.logging import read_log
+from pano3d.train.trainer import Trainer
+
+
+def _config(tmp_path, stage: str, steps: int, **options) -> TrainConfig:
+    data = {"scenes": 2, "frames": 8, "size": [64, 64], "workers": 1}
+    task_options = {
+        "stage": stage,
+        "model": "tiny",
+        "text_encoder": "hash:32",
+        "train_data": {"root": str(tmp_path / "train"), "seed": 5, **data},
+        "val_data": {"root": str(tmp_path / "val"), "seed": 6, **{**data, "scenes": 1}},
+        "sampler": {"num_frames": 4, "min_stride": 1, "max_stride": 2},
+        "transform": {"size": [64, 64], "jitter": None},
+        "losses": {"set_criterion": {"num_points": 512, "match_num_points": 512},
+                   "two_phase": {"num_update_views": 2}},
+        **options,
+    }  # fmt: skip
+    return TrainConfig(
+        run_dir=tmp_path / "run",
+        steps=steps,
+        seed=0,
+        device="cpu",
+        precision="fp32",
+        threads=1,
+        deterministic=True,
+        task={"name": "pano3d", "options": task_options},
+        optim={"lr": 3e-3},
+        schedule={"warmup_steps": 2, "decay_at": [0.9], "decay_factor": 0.5},
+        checkpoint={"every": 0},
+        log={"every": 1, "progress": False, "tensorboard": False},
+    )
+
+
+def _mean(values):
+    return sum(values) / len(values)
+
+
+@pytest.mark.slow
+def test_short_joint_run_lowers_both_losses(tmp_path):
+    from pano3d.config import from_dict, to_dict
+
+    cfg = from_dict(TrainConfig, to_dict(_config(tmp_path, "joint", steps=40)))
+    result = Trainer(cfg).fit()
+    records = [r for r in read_log(result.run_dir / "log.jsonl") if r.get("kind") == "train"]
+    geometry = [r["loss_geometry"] for r in records]
+    semantic = [r["loss_semantic"] for r in records]
+    assert len(geometry) == 40 and all(math.isfinite(v) for v in geometry + semantic)
+    assert _mean(geometry[-8:]) < 0.7 * _mean(geometry[:8]), geometry
+    assert _mean(semantic[-8:]) < 0.7 * _mean(semantic[:8]), semantic
+    assert (result.export_path / "config.json").is_file()  # a Pano3D model folder
+
+
+def test_geometry_stage_trains_no_head(tmp_path):
+    from pano3d.config import from_dict, to_dict
+    from pano3d.train.pano3d_task import Pano3DTask, Pano3DTaskConfig
+
+    cfg = from_dict(TrainConfig, to_dict(_config(tmp_path, "geometry", steps=1)))
+    task = Pano3DTask(from_dict(Pano3DTaskConfig, cfg.task.options))
+    wrapper = task.build_model()
+    trainable = [n for n, p in wrapper.named_parameters() if p.requires_grad]
+    assert trainable and not any(n.startswith("model.head.") for n in trainable)
+    assert not any(n.startswith("model.backbone.encoder.") for n in trainable)  # frozen by default
