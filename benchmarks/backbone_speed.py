@@ -3,6 +3,9 @@
 Each (backbone, preset, frames, dtype) cell runs in a fresh subprocess so that its peak RSS is its
 own. Online backbone: encode all frames, one memory update with up to 20 linspace keyframes, then
 render every frame in chunks of 8 (the predict pipeline). All-to-all: one forward over all frames.
+Preset `official` means `official_224` for the online backbone. Each row records wall and CPU
+(process) time, the load average and the machine (CPU flags, torch version, threads); a cell
+that fails (e.g. out of memory) or times out ends that (backbone, preset, dtype) sweep.
 
     python benchmarks/backbone_speed.py --backbones online all_to_all --presets small base \
         --frames 10 50 100 --size 224 --dtypes fp32 bf16 -o benchmarks/results/backbone_speed.json
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -27,7 +31,7 @@ def build(backbone: str, preset: str):
         from pano3d.backbones.online.config import online_preset
         from pano3d.backbones.online.model import OnlineBackbone
 
-        return OnlineBackbone(online_preset(preset)).eval()
+        return OnlineBackbone(online_preset("official_224" if preset == "official" else preset)).eval()
     from pano3d.backbones.all_to_all.config import all_to_all_preset
     from pano3d.backbones.all_to_all.model import AllToAllBackbone
 
@@ -47,7 +51,7 @@ def run_cell(backbone: str, preset: str, frames: int, size: int, dtype: str, chu
     )
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     with torch.inference_mode(), ctx:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         if backbone == "online":
             keyframes = sorted({int(i) for i in np.linspace(0, frames - 1, min(20, frames)).round()})
             memory, _ = model.update(model.encode(images[:, keyframes]))
@@ -55,7 +59,7 @@ def run_cell(backbone: str, preset: str, frames: int, size: int, dtype: str, chu
                 model.render(model.encode(images[:, s : s + chunk]), memory)
         else:
             model(images)
-        seconds = time.perf_counter() - start
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     return {
         "backbone": backbone,
         "preset": preset,
@@ -64,6 +68,9 @@ def run_cell(backbone: str, preset: str, frames: int, size: int, dtype: str, chu
         "dtype": dtype,
         "seconds": seconds,
         "frames_per_s": frames / seconds,
+        "cpu_s": cpu,
+        "threads": torch.get_num_threads(),
+        "load_average": os.getloadavg(),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "rss_before_mb": rss_before / 1024,
         "params": sum(p.numel() for p in model.parameters()),
@@ -73,8 +80,8 @@ def run_cell(backbone: str, preset: str, frames: int, size: int, dtype: str, chu
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--backbones", nargs="+", default=["online", "all_to_all"])
-    parser.add_argument("--presets", nargs="+", default=["small", "base"])
-    parser.add_argument("--frames", nargs="+", type=int, default=[10, 50, 100])
+    parser.add_argument("--presets", nargs="+", default=["small", "base", "official"])
+    parser.add_argument("--frames", nargs="+", type=int, default=[10, 50, 100, 200, 500, 1000])
     parser.add_argument("--size", type=int, default=224)
     parser.add_argument("--dtypes", nargs="+", default=["fp32", "bf16"])
     parser.add_argument("--chunk", type=int, default=8)

@@ -112,10 +112,16 @@ def test_shape_inference_recovers_every_preset(name):
 
 def test_converting_again_replaces_the_folder(fixture_weights, tmp_path):
     out = tmp_path / "out"
-    out.mkdir()
+    convert_pi3(fixture_weights, out)
     (out / "stale.txt").write_text("old")
     convert_pi3(fixture_weights, out)
     assert not (out / "stale.txt").exists()
+    # a folder that is not a model folder is not replaced (its files would be deleted)
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep")
+    with pytest.raises(UserError, match="not a model folder"):
+        convert_pi3(fixture_weights, tmp_path / "mine")
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
 
 
 def test_loader_rejects_other_architectures_and_bad_configs(fixture_weights, fixtures_dir, tmp_path):

@@ -169,7 +169,7 @@ def _error(args, capsys):
 
 def test_cli_errors(dataset, tmp_path, capsys):
     data, pred = str(dataset / "data"), str(dataset / "pred")
-    assert "inference module" in _error(["--data", data, "--model", "m.safetensors"], capsys)
+    assert "m.safetensors" in _error(["--data", data, "--model", "m.safetensors"], capsys)
     assert "exactly one of" in _error(["--data", data], capsys)
     assert "I/N" in _error(["--data", data, "--pred", pred, "--shard", "x"], capsys)
     assert "0 <= I < N" in _error(["--data", data, "--pred", pred, "--shard", "2/2"], capsys)

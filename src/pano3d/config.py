@@ -168,6 +168,15 @@ def apply_overrides(cfg: T, overrides: list[str]) -> T:
     return from_dict(type(cfg), data)
 
 
+def _one_line_parse_error(exc: Exception) -> str:
+    """YAML errors span several lines (with a source excerpt): keep the problem and its location."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None)
+    if mark is not None and problem:
+        return f"{problem} at line {mark.line + 1}, column {mark.column + 1}"
+    return " ".join(str(exc).split())
+
+
 def load_config(cls: type[T], path: str | Path) -> T:
     """Load a JSON or YAML file into dataclass `cls` (format chosen by extension)."""
     path = Path(path)
@@ -185,7 +194,9 @@ def load_config(cls: type[T], path: str | Path) -> T:
         else:
             data = json.loads(text)
     except Exception as exc:  # yaml / json errors carry a location
-        raise UserError(f"config file {path} is not valid {path.suffix[1:] or 'json'}: {exc}") from None
+        raise UserError(
+            f"config file {path} is not valid {path.suffix[1:] or 'json'}: {_one_line_parse_error(exc)}"
+        ) from None
     return from_dict(cls, data)
 
 

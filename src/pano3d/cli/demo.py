@@ -61,6 +61,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--frames must be >= 2, got {args.frames}")
     if args.scene < 0:
         raise UserError(f"--scene must be >= 0, got {args.scene}")
+    from pano3d.cli.predict import check_device
+    from pano3d.utils.atomic import check_replaceable_dir
+
+    check_replaceable_dir(args.output, ("metrics.json",), "a pano3d demo output")
+    check_device(args.device)
     model = _load_model(args.model, args.device)
     side = model.default_resolution
     size = parse_size(args.size) if args.size else (side, side)

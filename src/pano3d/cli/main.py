@@ -38,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -46,8 +50,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args._run(args) or 0)
-    except UserError as exc:
-        sys.stderr.write(f"pano3d {args.verb}: error: {exc}\n")
+    except UserError as exc:  # always one line, whatever the message holds
+        sys.stderr.write(f"pano3d {args.verb}: error: {_one_line(exc)}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write(f"pano3d {args.verb}: interrupted\n")
@@ -56,7 +60,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if os.environ.get("PANO3D_DEBUG"):
             raise
         sys.stderr.write(
-            f"pano3d {args.verb}: internal error: {type(exc).__name__}: {exc} "
+            f"pano3d {args.verb}: internal error: {type(exc).__name__}: {_one_line(exc)} "
             "(set PANO3D_DEBUG=1 for a traceback and please report it)\n"
         )
         return 1

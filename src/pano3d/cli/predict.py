@@ -73,13 +73,29 @@ def build_options(args: argparse.Namespace):
 def load_model(name: str, device: str):
     from pano3d.model import Pano3D
 
-    try:
-        import torch
+    check_device(device)
+    return Pano3D.from_pretrained(name, device=device)
 
-        torch.device(device)
+
+def check_device(device: str) -> None:
+    """UserError unless `device` is cpu, an available cuda device or mps."""
+    import torch
+
+    try:
+        parsed = torch.device(device)
     except RuntimeError as exc:
         raise UserError(f"--device {device!r} is not a valid torch device: {exc}") from None
-    return Pano3D.from_pretrained(name, device=device)
+    if parsed.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise UserError(f"--device {device}: no CUDA device is available here; use --device cpu")
+        if parsed.index is not None and parsed.index >= count:
+            raise UserError(f"--device {device}: only {count} CUDA device(s) (cuda:0 .. cuda:{count - 1})")
+    elif parsed.type == "mps":
+        if not (hasattr(torch.backends, "mps") and torch.backends.mps.is_available()):
+            raise UserError(f"--device {device}: MPS is not available here; use --device cpu")
+    elif parsed.type != "cpu":
+        raise UserError(f"--device {device!r}: allowed devices are cpu, cuda[:i] and mps")
 
 
 def print_summary(prediction, out: Path, seconds: float) -> None:
@@ -100,8 +116,12 @@ def print_summary(prediction, out: Path, seconds: float) -> None:
 def run(args: argparse.Namespace) -> int:
     from pano3d.inference.inputs import collect_inputs
     from pano3d.inference.predictor import Predictor
+    from pano3d.utils.atomic import check_replaceable_dir
 
     start = time.perf_counter()
+    check_replaceable_dir(
+        args.output, ("predictions.npz",), "a pano3d predict output", keep=tuple(args.inputs)
+    )
     options = build_options(args)
     frames = collect_inputs(args.inputs, every=args.every, fps=args.fps, max_frames=args.max_frames)
     model = load_model(args.model, args.device)

@@ -20,6 +20,7 @@ from pano3d.backbones.online.config import HEAD_CHANNELS, OnlineBackboneConfig
 from pano3d.backbones.online.model import ARCHITECTURE, OnlineBackbone
 from pano3d.convert.safe_load import load_checkpoint, parse_constructor
 from pano3d.errors import UserError
+from pano3d.utils.atomic import check_replaceable_dir
 
 ENCODER_CLASSES = frozenset({"Dust3rEncoder"})
 DECODER_CLASSES = frozenset({"MUSt3R", "CausalMUSt3R"})
@@ -197,6 +198,7 @@ def convert_checkpoint(checkpoint: Any, memory_mode: str | None = None) -> tuple
 
 def convert_must3r(src: str | Path, out: str | Path, memory_mode: str | None = None) -> Path:
     """Official MUSt3R `.pth` -> model folder `out/` (config.json + model.safetensors), atomically."""
+    check_replaceable_dir(out, ("model.safetensors",), "a model folder", keep=(src,))
     checkpoint = load_checkpoint(src)
     config, state = convert_checkpoint(checkpoint, memory_mode)
     return save_backbone_folder(state, config, out, ARCHITECTURE)

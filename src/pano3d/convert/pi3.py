@@ -29,6 +29,7 @@ from pano3d.backbones.all_to_all.config import AllToAllBackboneConfig
 from pano3d.backbones.all_to_all.loading import ARCHITECTURE, check_state_dict
 from pano3d.backbones.io import save_backbone_folder
 from pano3d.errors import UserError
+from pano3d.utils.atomic import check_replaceable_dir
 
 WEIGHTS_NAME = "model.safetensors"
 HF_CONFIG_NAME = "config.json"
@@ -140,6 +141,7 @@ def convert_pi3(src: Path, out: Path, config: AllToAllBackboneConfig | None = No
     Raises `UserError` if the file is unreadable, not a Pi3 checkpoint, or its keys / shapes do not
     match (the message lists missing, unknown and mismatched keys). `out` is written atomically.
     """
+    check_replaceable_dir(out, ("model.safetensors",), "a model folder", keep=(src,))
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 

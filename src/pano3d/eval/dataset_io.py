@@ -24,6 +24,7 @@ GT frames. Without `class_names`, class values are GT class ids. Loaded with all
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -96,7 +97,17 @@ def _class_info(scene_dir: Path, classes_override: str | None):
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise UserError(f"cannot read {meta_path}: {exc}") from None
+    if not isinstance(meta, dict):
+        raise UserError(f"{meta_path}: expected a JSON object with 'class_names' or 'class_set'")
     if "class_set" in meta:
+        from pano3d.classes.class_set import BUILTIN_NAMES
+
+        # only built-in names: a file path in a dataset's meta.json could point anywhere on disk
+        if str(meta["class_set"]).lower() not in BUILTIN_NAMES:
+            raise UserError(
+                f"{meta_path}: 'class_set' {str(meta['class_set'])[:80]!r} is not a built-in class set "
+                f"({', '.join(BUILTIN_NAMES)}); for a class file pass --classes FILE"
+            )
         cs = load_class_set(str(meta["class_set"]))
         return cs.ids, cs.names, cs.thing_ids, _disk_offset(cs.ids)
     names = meta.get("class_names")
@@ -186,8 +197,8 @@ def read_prediction(path: Path, gt: SceneGroundTruth) -> tuple[ScenePrediction, 
         raise UserError(
             f"prediction file {path} not found (expected <pred>/<scene>/{PREDICTION_FILE})"
         ) from None
-    except (OSError, ValueError) as exc:
-        raise UserError(f"cannot read {path}: {exc}") from None
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # truncated / not a zip
+        raise UserError(f"cannot read {path}: {exc}; re-run 'pano3d predict' to rewrite it") from None
     return prediction_from_arrays(arrays, gt, str(path))
 
 

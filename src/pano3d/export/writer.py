@@ -24,7 +24,7 @@ from pano3d.export.ply import write_ply
 from pano3d.export.pointcloud import PointCloud, point_cloud, subsample, voxel_downsample
 from pano3d.export.segments import coco_panoptic_document, segments_document, segments_for_cloud, write_json
 from pano3d.inference.prediction import NPZ_NAME, Prediction
-from pano3d.utils.atomic import atomic_dir, atomic_write_text
+from pano3d.utils.atomic import atomic_dir, atomic_write_text, check_replaceable_dir
 
 
 @dataclass
@@ -116,6 +116,7 @@ def write_outputs(prediction: Prediction, out_dir: str | Path, options: ExportOp
     options = options or ExportOptions()
     options.validate()
     out_dir = Path(out_dir)
+    check_replaceable_dir(out_dir, (NPZ_NAME,), "a 'pano3d predict' output")  # before any work
     stems = frame_file_stems(prediction.frame_names)
     cloud = exported_point_cloud(prediction, options)
     segments = segments_for_cloud(prediction, cloud)

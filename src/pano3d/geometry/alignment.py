@@ -6,8 +6,8 @@ Finds s, R, t minimising sum_i w_i ||y_i - (s R x_i + t)||^2 (Umeyama 1991):
     S = diag(1, 1, sign(det U det V))   (reflection guard),  R = U S V^T
     s = trace(diag(D) S) / sigma_x^2,  sigma_x^2 = sum_i w_i ||Xc_i||^2 / sum w,  t = mu_y - s R mu_x
 Degenerate input never raises: pairs with a non-finite coordinate or weight, or weight <= 0, are dropped;
-with fewer than 3 usable pairs, or all predicted points identical (sigma_x^2 == 0), or a non-finite result,
-the identity (s = 1, R = I, t = 0) is returned with `degenerate=True`.
+with fewer than 3 usable pairs, or all predicted points identical (sigma_x^2 == 0 up to rounding), or a
+non-finite result, the identity (s = 1, R = I, t = 0) is returned with `degenerate=True`.
 """
 
 from __future__ import annotations
@@ -64,7 +64,8 @@ def umeyama_alignment(
     mu_x, mu_y = w @ x, w @ y
     xc, yc = x - mu_x, y - mu_y
     var_x = float(w @ (xc**2).sum(axis=1))
-    if not var_x > 0:
+    # relative test: identical points leave a rounding-level variance (~1e-32), not exactly 0
+    if not var_x > 1e-20 * float(w @ (x**2).sum(axis=1)) or not var_x > 0:
         return Sim3(degenerate=True)
     sigma = (yc * w[:, None]).T @ xc
     try:

@@ -6,6 +6,7 @@ order given, folders in natural sort order ("2.jpg" before "10.jpg"), video fram
 
 from __future__ import annotations
 
+import math
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -108,6 +109,8 @@ def load_video(
         raise UserError(f"{path}: videos need the 'video' extra: pip install 'pano3d[video]'") from None
     if every < 1:
         raise UserError(f"--every must be >= 1, got {every}")
+    if fps is not None and not (fps > 0 and math.isfinite(fps)):
+        raise UserError(f"--fps must be a positive number of frames per second, got {fps}")
     frames = InputFrames()
     try:
         with av.open(str(path)) as container:
@@ -144,6 +147,12 @@ def collect_inputs(
     """Expand files / folders / videos into frames, in order. Raises UserError for bad inputs."""
     if not inputs:
         raise UserError("no input given: pass image files, a folder or a video")
+    if every < 1:
+        raise UserError(f"--every must be >= 1 (keep every k-th frame), got {every}")
+    if fps is not None and not (fps > 0 and math.isfinite(fps)):
+        raise UserError(f"--fps must be a positive number of frames per second, got {fps}")
+    if max_frames is not None and max_frames < 1:
+        raise UserError(f"--max-frames must be >= 1, got {max_frames}")
     out = InputFrames()
     for item in inputs:
         path = Path(item)

@@ -26,6 +26,7 @@ all queries) through `iter_mask_probability_tiles`, with at most `tile_elements`
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
@@ -33,6 +34,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from pano3d.errors import NonFiniteError, UserError
 from pano3d.inference.prediction import DEFAULT_MIN_CONFIDENCE, Prediction, Segment
 
 
@@ -48,6 +50,25 @@ class PostprocessConfig:
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     tile_elements: int = 1 << 23
     device: str = "cpu"  # where the tiles are computed (e.g. "cuda"); results always come back as numpy
+
+    def __post_init__(self) -> None:  # checked when built (CLI flags), before any model runs
+        flags = {
+            "object_threshold": "--object-threshold",
+            "mask_threshold": "--mask-threshold",
+            "overlap_threshold": "overlap_threshold",
+            "semantic_min_probability": "semantic_min_probability",
+        }
+        for name, flag in flags.items():
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:  # also refuses NaN
+                raise UserError(f"{flag} must be a probability in [0, 1], got {value}")
+        if not (math.isfinite(self.min_confidence) and self.min_confidence >= 0):
+            raise UserError(
+                f"--min-confidence must be a finite number >= 0 (confidence is >= 1; default "
+                f"{DEFAULT_MIN_CONFIDENCE}), got {self.min_confidence}"
+            )
+        if self.iterations < 1 or self.tile_elements < 1:
+            raise UserError("postprocess: iterations and tile_elements must be >= 1")
 
 
 @dataclass
@@ -302,9 +323,26 @@ def build_prediction(
     height, width = images.shape[1:3]
     class_logits = torch.as_tensor(outputs.class_logits).detach().cpu().float()
     mask_logits = torch.as_tensor(outputs.mask_logits).detach().cpu()
+    notes = list(notes or [])
+    for name, tensor in (("class logits", class_logits), ("mask logits", mask_logits)):
+        if not bool(torch.isfinite(tensor).all()):
+            raise NonFiniteError(
+                f"the model produced {int((~torch.isfinite(tensor)).sum())} non-finite value(s) (NaN/inf) in "
+                f"its {name}; the checkpoint is corrupt or its training diverged: use another model"
+            )
     result = segment_queries(class_logits, mask_logits, (height, width), class_names, is_thing, config)
     points = _numpy(outputs.points, np.float32)
     confidence = _numpy(outputs.conf, np.float32)
+    bad = ~(np.isfinite(points).all(axis=-1) & np.isfinite(confidence))
+    if bad.all():
+        raise NonFiniteError(
+            "the model produced no finite 3D point (all NaN/inf); the checkpoint is corrupt or its "
+            "training diverged: use another model"
+        )
+    if bad.any():  # never exported: confidence 0 is below every threshold; coordinates zeroed
+        points, confidence = points.copy(), confidence.copy()
+        points[bad], confidence[bad] = 0.0, 0.0
+        notes.append(f"{int(bad.sum())} pixel(s) had a non-finite 3D point or confidence and were dropped")
     valid = confidence >= config.min_confidence
     segments = segment_geometry(result.segments, result.instance[valid], points[valid])
     has_queries = outputs.query_embeddings is not None and outputs.logit_scale is not None
@@ -325,6 +363,6 @@ def build_prediction(
         query_scores=result.query_scores,
         query_class_logits=class_logits.numpy(),
         logit_scale=float(outputs.logit_scale) if has_queries else None,
-        notes=list(notes or []),
+        notes=notes,
         min_confidence=config.min_confidence,
     )

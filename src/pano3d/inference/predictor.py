@@ -61,6 +61,10 @@ class PredictOptions:
             raise UserError(f"--keyframes must be >= 1, got {self.keyframes}")
         if self.render_chunk < 1:
             raise UserError(f"--render-chunk must be >= 1, got {self.render_chunk}")
+        if self.resolution is not None and not 16 <= self.resolution <= 4096:
+            raise UserError(f"--resolution must be between 16 and 4096 pixels, got {self.resolution}")
+        if not 14 * 14 <= self.max_pixels <= 50_000_000:
+            raise UserError(f"--max-pixels must be between 196 and 50,000,000, got {self.max_pixels}")
 
 
 def linspace_keyframes(num_frames: int, count: int) -> list[int]:
@@ -123,7 +127,9 @@ class Predictor:
     def target_size(self, height: int, width: int) -> tuple[int, int]:
         config = self.model.config
         if config.backbone == "online":
-            resolution = self.options.resolution or self.model.default_resolution
+            resolution = (
+                self.model.default_resolution if self.options.resolution is None else self.options.resolution
+            )
             return online_target_size(height, width, resolution, self.model.patch_size)
         return all_to_all_target_size(height, width, self.options.max_pixels, self.model.patch_size)
 

@@ -15,11 +15,20 @@ import math
 import numpy as np
 from PIL import Image
 
+from pano3d.errors import UserError
+
 MUST3R_512_HEIGHTS = (384, 336, 288, 256, 160)
+MAX_RESOLUTION = 4096  # online backbone side, pixels
+MAX_PIXELS = 4096 * 4096  # all-to-all pixel budget per frame
 
 
 def online_target_size(height: int, width: int, resolution: int = 224, patch: int = 16) -> tuple[int, int]:
-    """(H, W) for the online backbone; see the module docstring."""
+    """(H, W) for the online backbone; see the module docstring. UserError outside [patch, 4096]."""
+    if not patch <= resolution <= MAX_RESOLUTION:
+        raise UserError(
+            f"--resolution {resolution}: must be between {patch} and {MAX_RESOLUTION} pixels "
+            "(e.g. 224 or 512)"
+        )
     if resolution == 512:
         portrait = height > width
         long_side, short_side = (height, width) if portrait else (width, height)
@@ -34,6 +43,11 @@ def all_to_all_target_size(
     height: int, width: int, max_pixels: int = 255_000, patch: int = 14
 ) -> tuple[int, int]:
     """(H, W) multiples of `patch`, same aspect ratio as (height, width), H*W <= max_pixels."""
+    if not patch * patch <= max_pixels <= MAX_PIXELS:
+        raise UserError(
+            f"--max-pixels {max_pixels}: must be between {patch * patch} and {MAX_PIXELS:,} "
+            "(default 255,000)"
+        )
     scale = math.sqrt(max_pixels / float(height * width))
     h = max(patch, int(height * scale) // patch * patch)
     w = max(patch, int(width * scale) // patch * patch)

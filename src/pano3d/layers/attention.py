@@ -3,6 +3,10 @@
 Key names follow timm / CroCo / DINOv2 (`qkv`, `proj`, `q_norm`, `k_norm`), so official
 checkpoints load without renaming. The qkv projection is laid out `[q | k | v]` with heads
 contiguous inside each. Attention runs through `F.scaled_dot_product_attention`.
+
+Under autocast the q/k LayerNorms return float32 while v is in the autocast dtype; q and k are cast
+back to v's dtype after the norm (as the official Pi3 does), so RoPE and SDPA run in one low
+precision dtype (a no-op in float32).
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ class SelfAttention(nn.Module):
         qkv = self.qkv(x).reshape(B, T, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
         q, k, v = qkv.unbind(0)  # each (B, heads, T, head_dim)
         q, k = self.q_norm(q), self.k_norm(k)
+        if q.dtype != v.dtype:
+            q, k = q.to(v.dtype), k.to(v.dtype)
         if self.rope is not None and pos is not None:
             q = self.rope(q, pos)
             k = self.rope(k, pos)

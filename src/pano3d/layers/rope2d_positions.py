@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import torch
 
-from pano3d.layers.rope2d import RoPE2D
+from pano3d.layers.rope2d import RoPE2D, swap_quarters
 
 
 class RoPE2DPositions:
@@ -57,11 +57,19 @@ class RoPE2DPositions:
             self._tables[key] = cached
         return cached
 
-
-def _rotate_each_half(t: torch.Tensor) -> torch.Tensor:
-    """rotate_half applied to the y half and the x half of the last dim separately."""
-    quarters = t.unflatten(-1, (2, 2, t.shape[-1] // 4))
-    return torch.cat((-quarters[..., 1:, :], quarters[..., :1, :]), dim=-2).flatten(-3)
+    def signed_tables(
+        self, rope: RoPE2D, head_dim: int, dtype: torch.dtype
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """cos and sin with the sign of `rotate_half` folded in (see `RoPE2D.full_tables`)."""
+        key = ("signed", rope.base, rope.f0, head_dim, dtype)
+        cached = self._tables.get(key)
+        if cached is None:
+            cos, sin = self.tables(rope, head_dim, dtype)
+            quarters = sin.unflatten(-1, (2, 2, head_dim // 4))
+            signed = torch.cat((-quarters[..., :1, :], quarters[..., 1:, :]), dim=-2).flatten(-3)
+            cached = (cos, signed)
+            self._tables[key] = cached
+        return cached
 
 
 class PositionsRoPE2D(RoPE2D):
@@ -76,7 +84,7 @@ class PositionsRoPE2D(RoPE2D):
             raise ValueError(f"RoPE2D needs a head dim divisible by 4, got {head_dim}")
         if tokens.shape[-2] != len(pos):
             raise ValueError(f"{tokens.shape[-2]} tokens but {len(pos)} positions")
-        cos, sin = pos.tables(self, head_dim, tokens.dtype)
+        cos, signed_sin = pos.signed_tables(self, head_dim, tokens.dtype)
         # (..., repeats, T, head_dim) so that one copy of the tables serves every repeat
         grouped = tokens.unflatten(-2, (pos.repeats, pos.pos.shape[0]))
-        return (grouped * cos + _rotate_each_half(grouped) * sin).flatten(-3, -2)
+        return torch.addcmul(grouped * cos, swap_quarters(grouped), signed_sin).flatten(-3, -2)

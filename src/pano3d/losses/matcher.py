@@ -60,7 +60,13 @@ def pairwise_dice(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
 
 
 def solve_assignment(cost: torch.Tensor) -> MatchIndices:
-    """Minimum-cost assignment of a (K, M) matrix: min(K, M) pairs, sorted by query index."""
+    """Minimum-cost assignment of a (K, M) matrix: min(K, M) pairs, sorted by query index.
+
+    NaN / inf costs raise NonFiniteError (scipy would fail with an unclear 'infeasible' error).
+    """
+    if cost.dim() != 2:
+        raise ValueError(f"cost must be a (K, M) matrix, got shape {tuple(cost.shape)}")
+    check_finite("matching cost", cost, "assignment")
     rows, cols = linear_sum_assignment(cost.detach().cpu().double().numpy())
     return torch.as_tensor(rows, dtype=torch.int64), torch.as_tensor(cols, dtype=torch.int64)
 

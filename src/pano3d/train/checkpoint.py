@@ -12,6 +12,7 @@ any moment leaves only complete checkpoints. Only the newest `keep_last` are kep
 
 from __future__ import annotations
 
+import pickle
 import random
 import re
 import shutil
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import safetensors
 import safetensors.torch
 import torch
 
@@ -110,13 +112,30 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module) -> tuple[TrainStat
     weights, state_file = path / "model.safetensors", path / "state.pt"
     if not weights.is_file() or not state_file.is_file():
         raise UserError(f"checkpoint {path} is incomplete (needs model.safetensors and state.pt)")
-    missing, unexpected = safetensors.torch.load_model(model, str(weights), strict=False)
+    try:
+        missing, unexpected = safetensors.torch.load_model(model, str(weights), strict=False)
+    except (OSError, RuntimeError, ValueError, safetensors.SafetensorError) as exc:  # truncated / corrupt
+        raise UserError(
+            f"checkpoint {weights} cannot be loaded ({type(exc).__name__}: {exc}); it is corrupt or from "
+            f"another config: delete {path} to resume from the previous checkpoint"
+        ) from None
     if missing or unexpected:
         raise UserError(
             f"checkpoint {weights} does not fit this model: missing {sorted(missing)[:5]}, "
             f"unexpected {sorted(unexpected)[:5]}; was it written with another config?"
         )
-    payload = torch.load(state_file, map_location="cpu", weights_only=True)
+    try:  # weights_only: a pickle holding anything but tensors and plain data is refused, never run
+        payload = torch.load(state_file, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise UserError(
+            f"refusing to load {state_file}: it holds objects other than tensors and plain data "
+            f"({str(exc).splitlines()[0][:200]}); was it written by pano3d?"
+        ) from None
+    except (OSError, RuntimeError, EOFError, ValueError) as exc:
+        raise UserError(
+            f"checkpoint {state_file} is corrupt ({type(exc).__name__}); delete {path} to resume from "
+            "the previous checkpoint"
+        ) from None
     state = TrainState(payload.pop("step"), payload.pop("epoch"), payload.pop("batch_in_epoch"))
     return state, payload
 
@@ -126,7 +145,13 @@ def load_weights(path: str | Path, model: torch.nn.Module) -> None:
     path = Path(path)
     if not path.is_file():
         raise UserError(f"config key 'init_weights': file not found: {path}")
-    missing, unexpected = safetensors.torch.load_model(model, str(path), strict=False)
+    try:
+        missing, unexpected = safetensors.torch.load_model(model, str(path), strict=False)
+    except (OSError, RuntimeError, ValueError, safetensors.SafetensorError) as exc:
+        raise UserError(
+            f"init_weights {path} cannot be loaded ({type(exc).__name__}: {exc}); is it a safetensors file "
+            "written for this model?"
+        ) from None
     if unexpected:
         raise UserError(f"init_weights {path}: unexpected tensors {sorted(unexpected)[:5]} for this model")
     if missing:

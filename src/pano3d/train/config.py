@@ -125,6 +125,11 @@ class TrainConfig:
     export_path: Path | None = None  # default: run_dir/model.safetensors
     # DDP: set when some trainable parameters get no gradient in a step (e.g. a head left out)
     find_unused_parameters: bool = False
+    # a step with a non-finite loss or gradient: "stop" raises NonFiniteError (the last checkpoint
+    # stays the last finite model); "skip" drops that update (no optimiser step, the batch counts as
+    # used) and logs it, and stops anyway after `nonfinite_max_skips` skipped steps in a row
+    nonfinite: Literal["stop", "skip"] = "stop"
+    nonfinite_max_skips: int = 10
     task: TaskConfig = field(default_factory=TaskConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
@@ -135,6 +140,8 @@ class TrainConfig:
     def validate(self) -> None:
         if self.steps < 1:
             raise UserError(f"config key 'steps': must be >= 1, got {self.steps}")
+        if self.nonfinite_max_skips < 1:
+            raise UserError(f"config key 'nonfinite_max_skips': must be >= 1, got {self.nonfinite_max_skips}")
         if self.eval_every < 0 or self.threads < 0:
             raise UserError("config keys 'eval_every' and 'threads' must be >= 0")
         if self.device != "auto" and self.device != "cpu" and not self.device.startswith("cuda"):

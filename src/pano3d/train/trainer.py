@@ -106,7 +106,22 @@ class Trainer:
             torch.use_deterministic_algorithms(saved_deterministic)
             shutdown_distributed(ctx)
 
+    def _check_output_paths(self) -> None:
+        """Fail before training, not after it, when run_dir or export_path cannot be created."""
+        targets = [("run_dir", self.run_dir)]
+        if self.cfg.export_path:
+            targets.append(("export_path", Path(self.cfg.export_path).parent))
+        for key, folder in targets:
+            existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+            if existing is not None and not existing.is_dir():
+                where = f"{folder} is a file" if existing == folder else f"{existing} is a file"
+                raise UserError(
+                    f"config key '{key}': {where}, so the folder {folder} cannot be created; "
+                    "choose another path"
+                )
+
     def _check_run_dir(self) -> Path | None:
+        self._check_output_paths()
         checkpoint = latest_checkpoint(self.run_dir)
         if self.resume and checkpoint is None:
             folder = self.run_dir / "checkpoints"
@@ -165,6 +180,7 @@ class Trainer:
             "device": str(ctx.device), "precision": precision.name, "tensorboard": logger.has_tensorboard,
         })
         last_eval: dict[str, float] = {}
+        skipped_in_a_row = 0
         with StopRequest() as stop, contextlib.closing(logger):
             for batch in self._batches(dataset, sampler, state):
                 lrs = {f"lr/{g['name']}": g["lr"] for g in optimizer.param_groups}  # used by this update
@@ -175,6 +191,24 @@ class Trainer:
                 )
                 if norms:
                     logger.log("grad_norms", state.step, {f"grad_norm/{k}": v for k, v in norms.items()})
+                if out is None:  # non-finite step skipped (cfg.nonfinite == "skip")
+                    skipped_in_a_row += 1
+                    logger.log(
+                        "info", state.step, {"event": "nonfinite_skipped", "in_a_row": skipped_in_a_row}
+                    )
+                    if skipped_in_a_row >= cfg.nonfinite_max_skips:
+                        raise NonFiniteError(
+                            f"{skipped_in_a_row} steps in a row had a non-finite loss or gradient (last at "
+                            f"step {state.step}); training diverged: lower optim.lr or check the data"
+                        )
+                    scheduler.step()
+                    state.step += 1
+                    self._advance_position(state, len(sampler))
+                    due = cfg.checkpoint.every and state.step % cfg.checkpoint.every == 0
+                    if due or state.step == cfg.steps:
+                        self._save(model, optimizer, scheduler, state, ctx)
+                    continue
+                skipped_in_a_row = 0
                 scheduler.step()
                 state.step += 1
                 self._advance_position(state, len(sampler))
@@ -205,8 +239,12 @@ class Trainer:
     def _step(
         self, model, batch, step: int, precision, optimizer, trainable: list, norm_params: list | None,
         device: torch.device,
-    ) -> tuple[StepOutput, float, dict[str, float]]:
-        """One update: forward (autocast), optional per-loss grad norms, backward, clip, AdamW."""
+    ) -> tuple[StepOutput | None, float, dict[str, float]]:
+        """One update: forward (autocast), optional per-loss grad norms, backward, clip, AdamW.
+
+        A non-finite loss or gradient raises NonFiniteError (cfg.nonfinite "stop") or drops the update
+        and returns None as the step output ("skip"); the weights are never touched by it.
+        """
         model.train()
         batch = move_to_device(batch, device)
         with precision.autocast():
@@ -215,10 +253,19 @@ class Trainer:
         out.loss.backward()
         max_norm = self.cfg.optim.grad_clip if self.cfg.optim.grad_clip > 0 else float("inf")
         grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, max_norm))
-        if not np.isfinite(grad_norm):  # grads are all-reduced, so every rank agrees
+        loss_value = float(out.loss.detach())
+        # grads are all-reduced, so every rank agrees on the norm; the loss is checked alone only
+        # in a single process (ranks could disagree on it)
+        single = not (dist.is_available() and dist.is_initialized())
+        if not np.isfinite(grad_norm) or (single and not np.isfinite(loss_value)):
+            if self.cfg.nonfinite == "skip":
+                optimizer.zero_grad(set_to_none=True)
+                return None, grad_norm, norms
+            bad_terms = [k for k, v in out.losses.items() if not bool(torch.isfinite(v.detach()).all())]
             raise NonFiniteError(
-                f"non-finite gradient at step {step} (loss {float(out.loss.detach()):.4g}); "
-                "lower optim.lr, check the data, or use precision=fp32"
+                f"non-finite gradient at step {step} (loss {loss_value:.4g}"
+                + (f"; non-finite terms: {', '.join(bad_terms)}" if bad_terms else "")
+                + "); lower optim.lr, check the data, use precision=fp32, or set nonfinite=skip"
             )
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)

@@ -6,6 +6,7 @@ A crash or Ctrl-C leaves either the previous content or nothing, never a half-wr
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
 import tempfile
@@ -13,6 +14,19 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from pano3d.errors import UserError
+
+# errors the user can fix (space, quota, permissions, read-only media): a UserError, not a crash
+_USER_FIXABLE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG}
+
+
+def _user_error_for(exc: BaseException, path: Path) -> UserError | None:
+    if isinstance(exc, OSError) and not isinstance(exc, UserError) and exc.errno in _USER_FIXABLE_ERRNOS:
+        space = exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+        hint = "free some disk space" if space else "check the permissions"
+        return UserError(
+            f"cannot write {path}: {exc.strerror or exc}; {hint} or choose another output location"
+        )
+    return None
 
 
 def _check_writable_dir(folder: Path) -> None:
@@ -28,6 +42,9 @@ def _check_writable_dir(folder: Path) -> None:
 def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary file path next to `path`; on success it is renamed onto `path`."""
     path = Path(path)
+    if path.exists() and not path.is_file():  # a folder, a device such as /dev/full, a FIFO
+        kind = "a folder" if path.is_dir() else "not a regular file"
+        raise UserError(f"output {path} is {kind}; give the path of a file to (over)write")
     _check_writable_dir(path.parent)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or ".tmp", dir=path.parent)
     os.close(fd)
@@ -35,8 +52,11 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     try:
         yield tmp_path
         os.replace(tmp_path, path)
-    except BaseException:
+    except BaseException as exc:
         tmp_path.unlink(missing_ok=True)
+        user_error = _user_error_for(exc, path)
+        if user_error is not None:
+            raise user_error from None
         raise
 
 
@@ -60,12 +80,17 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     so readers see either the old complete folder or the new complete one.
     """
     path = Path(path)
+    if path.exists() and not path.is_dir():  # checked before any work, and again before the swap
+        raise UserError(f"output path {path} exists and is not a folder; choose another output folder")
     _check_writable_dir(path.parent)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
     try:
         yield tmp
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        user_error = _user_error_for(exc, path)
+        if user_error is not None:
+            raise user_error from None
         raise
     old = None
     if path.exists():
@@ -77,3 +102,31 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     os.replace(tmp, path)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def check_replaceable_dir(
+    path: str | Path, markers: tuple[str, ...], what: str, keep: tuple[str | Path, ...] = ()
+) -> None:
+    """Refuse (UserError) to replace `path` as a whole when that would delete files that are not ours.
+
+    `atomic_dir` deletes the previous folder: fine for an earlier output (it holds one of `markers`,
+    e.g. predictions.npz), not for the user's photos, home folder or source checkpoint. Refused: an
+    existing non-empty folder with none of `markers`, and any folder that holds a path in `keep`
+    (the inputs).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        return
+    resolved = path.resolve()
+    for item in keep:
+        item_path = Path(item).resolve()
+        if item_path == resolved or resolved in item_path.parents:
+            raise UserError(
+                f"output folder {path} contains the input {item}; writing it would delete the input: "
+                "choose another output folder"
+            )
+    if any(path.iterdir()) and not any((path / marker).exists() for marker in markers):
+        raise UserError(
+            f"output folder {path} already exists, is not empty and is not {what} (no {markers[0]}); "
+            "refusing to replace it and delete its files: choose a new or empty folder"
+        )

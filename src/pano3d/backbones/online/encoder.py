@@ -43,7 +43,9 @@ class _PatchEmbed(nn.Module):
         x = self.proj(images)
         h, w = x.shape[-2:]
         pos = self.positions(h, w, images.device).unsqueeze(0).expand(B, -1, -1)
-        return x.flatten(2).transpose(1, 2), pos
+        # contiguous: a transposed view would be inherited by every residual add (TensorIterator
+        # keeps the first input's strides) and copied again by each of the 2 * depth LayerNorms
+        return x.flatten(2).transpose(1, 2).contiguous(), pos
 
 
 class CroCoEncoder(nn.Module):

@@ -1,0 +1,107 @@
+"""Smoke tests: the benchmark scripts run end to end on tiny configs (no timing assertions)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(script: str, *args: str, timeout: float = 300) -> str:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args],
+        capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout
+
+
+def test_matmul_peak(tmp_path):
+    _run("matmul_peak.py", "--size", "64", "--repeats", "1", "-o", str(tmp_path / "m.json"))
+    record = json.loads((tmp_path / "m.json").read_text())
+    assert set(record["gflops"]) == {"fp32", "bf16", "bf16_autocast"} and "load_average_before" in record
+
+
+def test_backbone_speed_tiny(tmp_path):
+    out = tmp_path / "b.json"
+    _run(
+        "backbone_speed.py", "--backbones", "online", "all_to_all", "--presets", "tiny", "--frames", "2",
+        "--size", "64", "--dtypes", "fp32", "-o", str(out),
+    )  # fmt: skip
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 2 and all("load_average" in r and r["cpu_s"] >= 0 for r in rows)
+
+
+def test_postprocess_speed_tiny(tmp_path):
+    out = tmp_path / "p.json"
+    _run(
+        "postprocess_speed.py",
+        "--frames",
+        "1",
+        "--size",
+        "32",
+        "--queries",
+        "4",
+        "--classes",
+        "3",
+        "-o",
+        str(out),
+    )
+    assert json.loads(out.read_text())["rows"][0]["points"] == 32 * 32
+
+
+def test_streaming_memory_tiny(tmp_path):
+    out = tmp_path / "s.json"
+    _run(
+        "streaming_memory.py", "--preset", "tiny", "--frames", "12", "--size", "64", "--keyframes", "3",
+        "--chunk", "4", "-o", str(out), "--plot", str(tmp_path / "s.png"),
+    )  # fmt: skip
+    record = json.loads(out.read_text())
+    assert record["frames"] == 12 and len(record["trace"]) == 3 and (tmp_path / "s.png").is_file()
+
+
+def test_gpu_timing_cpu_smoke(tmp_path):
+    out = tmp_path / "g.json"
+    _run(
+        "gpu_timing.py", "--device", "cpu", "--presets", "tiny", "tiny", "--frames", "2", "--size", "64",
+        "--repeats", "1", "--warmup", "0", "--dtype", "fp32", "-o", str(out),
+    )  # fmt: skip
+    assert [r["model"] for r in json.loads(out.read_text())["rows"]] == ["online", "all_to_all"]
+
+
+@pytest.mark.parametrize("compare", [False, True])
+def test_roofline_counts_flops_on_meta(tmp_path, compare):
+    out = tmp_path / "r.json"
+    args = ["-o", str(out)]
+    if compare:
+        peak = tmp_path / "peak.json"
+        peak.write_text(json.dumps({"gflops": {"fp32": 100.0, "bf16": 200.0, "bf16_autocast": 200.0}}))
+        cmp = tmp_path / "cmp.json"
+        side = {"min_wall_s": 10.0, "min_cpu_s": 20.0}
+        cmp.write_text(
+            json.dumps({"threads": 2, "results": [{"model": "pi3", "sides": {"ours_bf16": side}}]})
+        )
+        args += ["--compare", str(cmp), "--peak", str(peak)]
+    else:
+        args += ["--compare", str(tmp_path / "none.json")]
+    _run("roofline.py", *args)
+    record = json.loads(out.read_text())
+    assert record["flops"]["must3r"]["total"] > 1e12 and record["flops"]["pi3"]["total"] > 1e12
+    assert len(record["rows"]) == (1 if compare else 0)
+
+
+def test_official_compare_needs_the_official_code(tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "official_compare.py"), "--official-root", str(tmp_path),
+         "--models", "pi3", "-o", str(tmp_path / "c.json")],
+        capture_output=True, text=True, timeout=120, env=env, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode != 0 and "pi3" in proc.stderr

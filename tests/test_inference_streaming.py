@@ -1,0 +1,127 @@
+"""Streaming (flat-memory) online prediction on the tiny random model."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from PIL import Image
+
+from pano3d.data.io import read_ply
+from pano3d.errors import UserError
+from pano3d.inference.postprocess import PostprocessConfig
+from pano3d.inference.streaming import FrameFiles, StreamingOptions, ply_stream_header, stream_predict
+from pano3d.model import Pano3D
+from pano3d.model.config import pano3d_preset
+
+NUM_FRAMES = 40
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return Pano3D(pano3d_preset("tiny")).eval()
+
+
+def _frames(n: int, size: int = 64):
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        yield f"f{i:03d}", rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
+
+
+# the tiny model's random queries rarely pass the default object threshold: keep every query
+LOOSE = PostprocessConfig(object_threshold=0.0, overlap_threshold=0.0, min_confidence=0.0)
+
+
+def test_stream_writes_every_frame_and_a_patched_ply(model, tmp_path):
+    frames = list(_frames(NUM_FRAMES))
+    out = tmp_path / "out"
+    options = StreamingOptions(keyframes=5, chunk=8, postprocess=LOOSE)
+    summary = stream_predict(model, frames, out, options)
+    assert summary.num_frames == NUM_FRAMES and summary.keyframes == [0, 10, 20, 29, 39]
+    assert sorted(p.stem for p in (out / "frames").glob("*.npz")) == [n for n, _ in frames]
+    record = np.load(out / "frames" / "f007.npz")
+    h, w = summary.size
+    assert record["points"].shape == (h, w, 3) and record["confidence"].shape == (h, w)
+    assert record["semantic"].dtype == np.int32 and record["instance"].shape == (h, w)
+    assert record["camera_pose"].shape == (4, 4) and record["intrinsics"].shape == (3, 3)
+    np.testing.assert_array_equal(record["image"], frames[7][1])
+    # every point passes min_confidence 0: the PLY holds all pixels, in stream order
+    assert summary.num_points == NUM_FRAMES * h * w
+    vertices, _ = read_ply(out / "points.ply")
+    assert len(vertices["x"]) == summary.num_points
+    np.testing.assert_array_equal(
+        vertices["x"][: h * w], np.load(out / "frames" / "f000.npz")["points"][..., 0].ravel()
+    )
+    cloud = trimesh.load(out / "points.ply")
+    assert len(cloud.vertices) == summary.num_points
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["num_frames"] == NUM_FRAMES and len(meta["rss_mb_after_chunk"]) == 5
+    assert not list(tmp_path.glob(".out.*"))  # the temporary folder was renamed away
+
+
+def test_instance_ids_are_query_ids_consistent_across_chunks(model, tmp_path):
+    frames = list(_frames(16))
+    a = stream_predict(
+        model, frames, tmp_path / "a", StreamingOptions(keyframes=4, chunk=4, postprocess=LOOSE)
+    )
+    b = stream_predict(
+        model, frames, tmp_path / "b", StreamingOptions(keyframes=4, chunk=16, postprocess=LOOSE)
+    )
+    num_queries = model.config.head.num_queries
+    num_classes = model.config.head.num_classes
+    for name, _ in frames:
+        ra, rb = np.load(a.out_dir / "frames" / f"{name}.npz"), np.load(b.out_dir / "frames" / f"{name}.npz")
+        np.testing.assert_allclose(ra["points"], rb["points"], rtol=1e-4, atol=1e-4)
+        np.testing.assert_array_equal(ra["semantic"], rb["semantic"])
+        assert ra["instance"].max() <= num_queries + num_classes
+    meta = json.loads((a.out_dir / "meta.json").read_text())
+    for entry in meta["instances"]:
+        if entry["is_thing"]:
+            assert 1 <= entry["id"] <= num_queries
+        else:
+            assert entry["id"] == num_queries + 1 + entry["class_id"]
+
+
+def test_plain_iterator_needs_keyframes_and_accepts_them(model, tmp_path):
+    with pytest.raises(UserError, match="keyframe_frames"):
+        stream_predict(model, _frames(6), tmp_path / "x")
+    keys = [img for _, img in list(_frames(6))[::2]]
+    summary = stream_predict(
+        model, _frames(6), tmp_path / "y", StreamingOptions(chunk=4), keyframe_frames=keys
+    )
+    assert summary.num_frames == 6 and summary.keyframes == [0, 1, 2]
+
+
+def test_lazy_files_and_atomic_replacement(model, tmp_path):
+    paths = []
+    for name, img in _frames(5, size=80):
+        paths.append(tmp_path / f"{name}.png")
+        Image.fromarray(img).save(paths[-1])
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    summary = stream_predict(
+        model, FrameFiles(paths), out, StreamingOptions(keyframes=2, chunk=2, write_ply=False)
+    )
+    assert summary.size == (64, 64)  # the tiny model's 64 px working size
+    assert not (out / "old.txt").exists() and len(list((out / "frames").glob("*.npz"))) == 5
+    assert not (out / "points.ply").exists()
+
+
+def test_failure_leaves_no_partial_output(model, tmp_path):
+    def broken():
+        yield from _frames(3)
+        raise RuntimeError("decoder died")
+
+    keys = [img for _, img in _frames(2)]
+    with pytest.raises(RuntimeError, match="decoder died"):
+        stream_predict(model, broken(), tmp_path / "out", StreamingOptions(chunk=2), keyframe_frames=keys)
+    assert not any(tmp_path.iterdir())
+
+
+def test_header_count_is_fixed_width():
+    assert len(ply_stream_header(0)) == len(ply_stream_header(123_456_789))
