@@ -19,7 +19,7 @@ Runs are interleaved (official, ours fp32, ours bf16, official, ...) so that a b
 hits every side alike; each side reports min over `--repeats` of wall and CPU (process) time, and
 the load average is recorded before and after. The official code refuses bf16 without CUDA, so
 the bf16 ratio is against the official float32 run. Outputs: max |ours - official| / max|official|
-per output tensor.
+per output tensor (`rel_err`), and ||ours - official|| / ||official|| (`rel_err_norm`).
 
     python benchmarks/official_compare.py --official-root /tmp/official --extra-path /tmp/offdeps \
         --models must3r pi3 --repeats 3 -o benchmarks/results/official_compare.json
@@ -58,6 +58,11 @@ def _add_paths(root: Path, extra: list[str]) -> None:
 def rel_err(actual: torch.Tensor, expected: torch.Tensor) -> float:
     actual, expected = actual.float(), expected.float()
     return float((actual - expected).abs().max() / expected.abs().max().clamp(min=1e-30))
+
+
+def rel_err_norm(actual: torch.Tensor, expected: torch.Tensor) -> float:
+    actual, expected = actual.float(), expected.float()
+    return float((actual - expected).norm() / expected.norm().clamp(min=1e-30))
 
 
 def _timed(fn):
@@ -170,6 +175,7 @@ def compare(name: str, frames: int, size: int, repeats: int, bf16: bool) -> dict
             "min_cpu_s": min(cpus),
             "frames_per_s": frames / min(walls),
             "rel_err_vs_official_fp32": {k: rel_err(outputs[side][k], ref[k]) for k in ref},
+            "rel_err_norm_vs_official_fp32": {k: rel_err_norm(outputs[side][k], ref[k]) for k in ref},
         }
     base = result["sides"]["official_fp32"]
     for row in result["sides"].values():

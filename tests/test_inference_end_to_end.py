@@ -117,3 +117,13 @@ def test_demo_without_embedded_model_is_a_clear_error(tmp_path, capsys, monkeypa
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "pano3d-synth-small" in err[0]
     assert not (tmp_path / "demo").exists()
+
+
+def test_predict_stream_writes_incrementally(assets, tmp_path):
+    out = tmp_path / "stream"
+    _predict(assets, "online", out, "--resolution", "64", "--stream", "--keyframes", "3")
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["num_frames"] == 6
+    cloud = trimesh.load(out / "points.ply", process=False)
+    assert len(cloud.vertices) > 0
+    assert len(list((out / "frames").iterdir())) == 6

@@ -320,7 +320,7 @@ def _(tmp, env):
         write_image(photos / f"{i}.png", env.frames[i])
     (photos / "notes.txt").write_text("precious")
     # the photos (and notes.txt) must survive: the folder is not an earlier pano3d output
-    return predict_argv(photos, photos, env.model), photos, ("refusing", "no predictions.npz")
+    return predict_argv(photos, photos, env.model), photos, ("contains the input", "delete the input")
 
 
 @case("predict-output-is-a-non-empty-user-folder")

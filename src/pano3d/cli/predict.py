@@ -41,6 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--voxel-size", type=float, help="keep one point per voxel of this size in exports")
     parser.add_argument("--no-colmap", action="store_true", help="skip the COLMAP export")
     parser.add_argument("--no-glb", action="store_true", help="skip the GLB exports")
+    parser.add_argument(
+        "--stream",
+        action="store_true",
+        help="online backbone: decode, predict and write frame by frame in flat memory (1000+ frames)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -123,6 +128,8 @@ def run(args: argparse.Namespace) -> int:
         args.output, ("predictions.npz",), "a pano3d predict output", keep=tuple(args.inputs)
     )
     options = build_options(args)
+    if args.stream:
+        return _run_streaming(args, options, start)
     frames = collect_inputs(args.inputs, every=args.every, fps=args.fps, max_frames=args.max_frames)
     model = load_model(args.model, args.device)
     from pano3d.export.writer import ExportOptions
@@ -132,4 +139,32 @@ def run(args: argparse.Namespace) -> int:
     prediction = Predictor(model, options).predict(frames)
     out = prediction.save(args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)
+    return 0
+
+
+def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
+    from pano3d.inference.inputs import list_image_files
+    from pano3d.inference.streaming import FrameFiles, StreamingOptions, stream_predict
+
+    paths = list_image_files(args.inputs, every=args.every)
+    if args.max_frames is not None:
+        paths = paths[: args.max_frames]
+    model = load_model(args.model, args.device)
+    if model.config.backbone != "online":
+        raise UserError("--stream needs a model with the online backbone (this one is all-to-all)")
+    streaming = StreamingOptions(
+        keyframes=options.keyframes,
+        chunk=options.render_chunk,
+        resolution=options.resolution,
+        precision=options.precision,
+        device=options.device,
+        postprocess=options.postprocess,
+    )
+    summary = stream_predict(model, FrameFiles(paths), args.output, streaming)
+    sys.stdout.write(
+        f"frames    {summary.num_frames} (streamed, {len(summary.keyframes)} keyframes)\n"
+        f"points    {summary.num_points:,}\n"
+        f"time      {time.perf_counter() - start:.1f} s\n"
+        f"output    {summary.out_dir}\n"
+    )
     return 0

@@ -195,3 +195,27 @@ def _unique_names(names: list[str]) -> list[str]:
         seen[safe] = count + 1
         result.append(safe if count == 0 else f"{safe}_{count}")
     return result
+
+
+def list_image_files(inputs: list[str | Path], every: int = 1) -> list[Path]:
+    """Image paths of files / folders in the order `collect_inputs` uses, without decoding them."""
+    if not inputs:
+        raise UserError("no input given: pass image files or folders of images")
+    paths: list[Path] = []
+    for item in inputs:
+        path = Path(item)
+        if not path.exists():
+            raise UserError(f"{path}: no such file or folder")
+        if path.is_dir():
+            files = sorted(
+                (p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
+                key=_natural_key,
+            )
+            if not files:
+                raise UserError(f"{path}: folder has no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+            paths += files[::every]
+        elif path.suffix.lower() in VIDEO_SUFFIXES:
+            raise UserError(f"{path}: --stream reads image files; extract the video's frames first")
+        else:
+            paths.append(path)
+    return paths

@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pano3d.layers.precision import float_stream
 from pano3d.layers.rope2d_positions import PositionsRoPE2D, RoPE2DPositions
 from pano3d.layers.transformer_block import TransformerBlock, run_block
 
@@ -40,6 +41,7 @@ class HeadDecoder(nn.Module):
 
     def forward(self, tokens: torch.Tensor, pos: torch.Tensor | RoPE2DPositions) -> torch.Tensor:
         hidden = self.projects(tokens)
+        hidden = float_stream(hidden)  # float32 residual stream under autocast; the matmuls stay bf16
         checkpointed = self.gradient_checkpointing and self.training
         for block in self.blocks:
             hidden = run_block(block, hidden, pos, checkpointed)

@@ -34,6 +34,7 @@ from pano3d.backbones.online.head import LinearPointmapHead
 from pano3d.backbones.online.memory import Memory, MemoryAppend
 from pano3d.layers.attention import SelfAttention
 from pano3d.layers.mlp import Mlp
+from pano3d.layers.precision import float_stream
 from pano3d.layers.rope2d import RoPE2D
 
 NORM_EPS = 1e-6
@@ -250,6 +251,7 @@ class MemoryDecoder(nn.Module):
         for g, group in enumerate(groups):
             B, n, N, _ = group.tokens.shape
             x = self.feat_embed_enc_to_dec(group.tokens)
+            x = float_stream(x)  # float32 residual stream under autocast (pano3d.layers.precision)
             embed = self.image2_embed.to(x.dtype)
             if initialising and g == 0:
                 x = torch.cat((x[:, :1], x[:, 1:] + embed), dim=1)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from pano3d.layers.precision import float_stream
 from pano3d.layers.rope2d import RoPE2D
 from pano3d.layers.transformer_block import TransformerBlock
 
@@ -44,8 +45,10 @@ class _PatchEmbed(nn.Module):
         h, w = x.shape[-2:]
         pos = self.positions(h, w, images.device).unsqueeze(0).expand(B, -1, -1)
         # contiguous: a transposed view would be inherited by every residual add (TensorIterator
-        # keeps the first input's strides) and copied again by each of the 2 * depth LayerNorms
-        return x.flatten(2).transpose(1, 2).contiguous(), pos
+        # keeps the first input's strides) and copied again by each of the 2 * depth LayerNorms.
+        # float() under autocast: the residual stream stays float32 (the matmuls still run in
+        # bf16); rounding the stream to bf16 after every block doubles the error of the outputs.
+        return float_stream(x.flatten(2).transpose(1, 2)).contiguous(), pos
 
 
 class CroCoEncoder(nn.Module):
