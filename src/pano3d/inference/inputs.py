@@ -159,14 +159,7 @@ def collect_inputs(
         if not path.exists():
             raise UserError(f"{path}: no such file or folder")
         if path.is_dir():
-            files = sorted(
-                (p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
-                key=_natural_key,
-            )
-            if not files:
-                raise UserError(f"{path}: folder has no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
-            files = files[::every]
-            for f in files:
+            for f in folder_images(path, every):
                 out.images.append(load_image(f))
                 out.names.append(f.stem)
         elif path.suffix.lower() in VIDEO_SUFFIXES:
@@ -197,23 +190,29 @@ def _unique_names(names: list[str]) -> list[str]:
     return result
 
 
+def folder_images(folder: Path, every: int = 1) -> list[Path]:
+    """Every `every`-th image file of `folder`, in natural sort order; UserError when there is none."""
+    files = sorted(
+        (p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()), key=_natural_key
+    )
+    if not files:
+        raise UserError(f"{folder}: folder has no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+    return files[::every]
+
+
 def list_image_files(inputs: list[str | Path], every: int = 1) -> list[Path]:
     """Image paths of files / folders in the order `collect_inputs` uses, without decoding them."""
     if not inputs:
         raise UserError("no input given: pass image files or folders of images")
+    if every < 1:
+        raise UserError(f"--every must be >= 1 (keep every k-th frame), got {every}")
     paths: list[Path] = []
     for item in inputs:
         path = Path(item)
         if not path.exists():
             raise UserError(f"{path}: no such file or folder")
         if path.is_dir():
-            files = sorted(
-                (p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
-                key=_natural_key,
-            )
-            if not files:
-                raise UserError(f"{path}: folder has no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
-            paths += files[::every]
+            paths += folder_images(path, every)
         elif path.suffix.lower() in VIDEO_SUFFIXES:
             raise UserError(f"{path}: --stream reads image files; extract the video's frames first")
         else:
