@@ -145,3 +145,18 @@ def test_online_round_trip_and_backbone_only_folder(tmp_path):
     assert fresh.config.backbone == "online"
     fresh_state = fresh.backbone.state_dict()
     assert all(torch.equal(v, fresh_state[k]) for k, v in model.backbone.state_dict().items())
+
+
+def test_half_precision_folder_loads_as_float32(tmp_path):
+    import torch
+
+    from pano3d.model import Pano3D
+    from pano3d.model.config import pano3d_preset
+
+    torch.manual_seed(0)
+    model = Pano3D(pano3d_preset("tiny")).eval()
+    model.to(torch.bfloat16).save_pretrained(tmp_path / "half")
+    loaded = Pano3D.from_pretrained(tmp_path / "half")
+    assert all(p.dtype == torch.float32 for p in loaded.parameters())
+    for a, b in zip(model.parameters(), loaded.parameters()):
+        assert torch.equal(a.float(), b)

@@ -71,6 +71,8 @@ def load_pano3d(
     """
     path = resolve_model_path(path_or_name)
     architecture, config_dict, state = load_backbone_folder(path)
+    # weights may be stored in half precision to keep folders small; the model computes in fp32
+    state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
     if architecture == ARCHITECTURE:
         config = from_dict(Pano3DConfig, config_dict, prefix="config")
         with torch.device("meta"):  # no random init of weights that are overwritten anyway
