@@ -251,6 +251,20 @@ def stream_predict(
         try:
             batch: list[tuple[str, np.ndarray]] = []
             done = 0
+
+            def flush(chunk: list[tuple[str, np.ndarray]], done: int) -> int:
+                """Render, post-process and write one chunk; returns the frames done so far."""
+                done += _process_chunk(
+                    model, chunk, memory, queries, class_logits, class_names, is_thing, config,
+                    precision, device, frames_dir, ply, instances, num_queries, options,
+                    cameras_from_geometry,
+                )  # fmt: skip
+                names.extend(n for n, _ in chunk)
+                rss_trace.append((done, current_rss_mb()))
+                if options.on_chunk:
+                    options.on_chunk(done, rss_trace[-1][1])
+                return done
+
             for index, item in enumerate(frames):
                 name, image = _named(item, index)
                 if name in used:
@@ -258,26 +272,10 @@ def stream_predict(
                 used.add(name)
                 batch.append((name, crop_resize(image, size)[0]))
                 if len(batch) == options.chunk:
-                    done += _process_chunk(
-                        model, batch, memory, queries, class_logits, class_names, is_thing, config,
-                        precision, device, frames_dir, ply, instances, num_queries, options,
-                        cameras_from_geometry,
-                    )  # fmt: skip
-                    names += [n for n, _ in batch]
+                    done = flush(batch, done)
                     batch = []
-                    rss_trace.append((done, current_rss_mb()))
-                    if options.on_chunk:
-                        options.on_chunk(done, rss_trace[-1][1])
             if batch:
-                done += _process_chunk(
-                    model, batch, memory, queries, class_logits, class_names, is_thing, config,
-                    precision, device, frames_dir, ply, instances, num_queries, options,
-                    cameras_from_geometry,
-                )  # fmt: skip
-                names += [n for n, _ in batch]
-                rss_trace.append((done, current_rss_mb()))
-                if options.on_chunk:
-                    options.on_chunk(done, rss_trace[-1][1])
+                done = flush(batch, done)
         finally:
             if ply is not None:
                 ply.close()
