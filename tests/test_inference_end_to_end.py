@@ -12,6 +12,7 @@ from PIL import Image
 
 from pano3d.cli.main import main
 from pano3d.data.synth.generate import generate_scene
+from pano3d.inference.inputs import InputFrames
 from pano3d.inference.prediction import Prediction
 from pano3d.model import Pano3D
 from pano3d.model.config import pano3d_preset
@@ -60,6 +61,11 @@ def test_predict_outputs_are_consistent(assets, tmp_path, model, extra):
     images_txt = (out / "colmap" / "sparse" / "0" / "images.txt").read_text().splitlines()
     assert sum(1 for line in images_txt if line and not line.startswith("#")) >= n
     assert (out / "viewer.html").stat().st_size > 10_000
+    assert pred.depth is not None and pred.depth.shape == (n, h, w)
+    if model == "all_to_all":  # Pi3: world points = pose @ local points, so depth = camera-frame z
+        w2c = np.linalg.inv(pred.camera_poses.astype(np.float64))
+        z = np.einsum("nj,nhwj->nhw", w2c[:, 2, :3], pred.points) + w2c[:, None, None, 2, 3]
+        np.testing.assert_allclose(pred.depth, z, rtol=1e-3, atol=1e-4)
 
 
 def test_predict_with_a_class_file_and_voxel_size(assets, tmp_path):
@@ -127,3 +133,22 @@ def test_predict_stream_writes_incrementally(assets, tmp_path):
     cloud = trimesh.load(out / "points.ply", process=False)
     assert len(cloud.vertices) > 0
     assert len(list((out / "frames").iterdir())) == 6
+
+
+def test_export_threshold_follows_the_model_recommendation(assets):
+    from pano3d.inference.postprocess import PostprocessConfig
+    from pano3d.inference.prediction import DEFAULT_MIN_CONFIDENCE
+    from pano3d.inference.predictor import PredictOptions, Predictor
+
+    model = Pano3D.from_pretrained(assets / "online")
+    images = list(generate_scene(12, frames=3, size=(64, 48)).images)
+    frames = InputFrames(images, ["a", "b", "c"])
+    default = Predictor(model, PredictOptions(resolution=64, progress=False)).predict(frames)
+    assert default.min_confidence == DEFAULT_MIN_CONFIDENCE
+    model.config.min_confidence = 1.0  # a folder may recommend its own threshold
+    recommended = Predictor(model, PredictOptions(resolution=64, progress=False)).predict(frames)
+    assert recommended.min_confidence == 1.0
+    explicit = PredictOptions(
+        resolution=64, progress=False, postprocess=PostprocessConfig(min_confidence=2.0)
+    )
+    assert Predictor(model, explicit).predict(frames).min_confidence == 2.0

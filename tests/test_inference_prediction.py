@@ -8,6 +8,7 @@ from pano3d.inference.prediction import Prediction
 
 def test_save_load_round_trip(tmp_path):
     pred = make_prediction()
+    pred.depth = np.linspace(0.5, 4.0, pred.confidence.size, dtype=np.float32).reshape(pred.confidence.shape)
     pred.save(tmp_path / "out")
     loaded = Prediction.load(tmp_path / "out")
     for name in (
@@ -18,6 +19,7 @@ def test_save_load_round_trip(tmp_path):
         "semantic",
         "instance",
         "query_mask_logits",
+        "depth",
     ):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(pred, name))
     assert loaded.class_names == pred.class_names and loaded.frame_names == pred.frame_names

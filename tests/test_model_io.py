@@ -160,3 +160,19 @@ def test_half_precision_folder_loads_as_float32(tmp_path):
     assert all(p.dtype == torch.float32 for p in loaded.parameters())
     for a, b in zip(model.parameters(), loaded.parameters()):
         assert torch.equal(a.float(), b)
+
+
+def test_bfloat16_folder_with_provenance(tmp_path, tiny_model):
+    record = {"recipe": ["configs/a.yaml"], "data_seeds": {"train": "scene_seed(0, i)"}, "commit": "abc"}
+    path = tiny_model.save_pretrained(tmp_path / "m", dtype=torch.bfloat16, provenance=record)
+    stored = load_file(str(path / "model.safetensors"))
+    floats = [t for t in stored.values() if t.is_floating_point()]
+    assert floats and all(t.dtype == torch.bfloat16 for t in floats)
+    assert model_io.read_provenance(path) == record
+    loaded = Pano3D.from_pretrained(path)
+    for name, value in tiny_model.state_dict().items():
+        got = loaded.state_dict()[name]
+        assert got.dtype == value.dtype  # computed in float32
+        if value.is_floating_point():
+            torch.testing.assert_close(got, value.to(torch.bfloat16).float(), rtol=0, atol=0)
+    assert model_io.read_provenance(tiny_model.save_pretrained(tmp_path / "plain")) == {}

@@ -58,6 +58,9 @@ def test_short_joint_run_lowers_both_losses(tmp_path):
     assert _mean(geometry[-8:]) < 0.7 * _mean(geometry[:8]), geometry
     assert _mean(semantic[-8:]) < 0.7 * _mean(semantic[:8]), semantic
     assert (result.export_path / "config.json").is_file()  # a Pano3D model folder
+    from pano3d.model import Pano3D
+
+    assert Pano3D.from_pretrained(result.export_path).default_resolution == 64  # the training size
 
 
 def test_geometry_stage_trains_no_head(tmp_path):
@@ -70,3 +73,22 @@ def test_geometry_stage_trains_no_head(tmp_path):
     trainable = [n for n, p in wrapper.named_parameters() if p.requires_grad]
     assert trainable and not any(n.startswith("model.head.") for n in trainable)
     assert not any(n.startswith("model.backbone.encoder.") for n in trainable)  # frozen by default
+
+
+def test_init_from_keeps_the_head_only_when_its_config_matches(tmp_path):
+    import torch
+
+    from pano3d.train.pano3d_task import Pano3DTask, Pano3DTaskConfig
+
+    options = {"model": "tiny", "text_encoder": "hash:32"}
+    first = Pano3DTask(Pano3DTaskConfig(**options)).build_model().model
+    folder = first.save_pretrained(tmp_path / "start")
+    same = Pano3DTask(Pano3DTaskConfig(init_from=str(folder), **options)).build_model().model
+    for name, value in first.state_dict().items():
+        torch.testing.assert_close(same.state_dict()[name], value, rtol=0, atol=0)
+    override = {"head": {"feature_mode": "E"}}
+    task = Pano3DTask(Pano3DTaskConfig(init_from=str(folder), model_overrides=override, **options))
+    changed = task.build_model().model
+    assert changed.config.head.feature_mode == "E" and changed.head.bridge.feature_mode == "E"
+    for name, value in first.backbone.state_dict().items():
+        torch.testing.assert_close(changed.backbone.state_dict()[name], value, rtol=0, atol=0)

@@ -49,13 +49,19 @@ def _tensors_for_saving(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Te
 
 
 def save_backbone_folder(
-    model: nn.Module | Mapping[str, torch.Tensor], config: Any, path: str | Path, architecture: str
+    model: nn.Module | Mapping[str, torch.Tensor],
+    config: Any,
+    path: str | Path,
+    architecture: str,
+    provenance: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write `path/config.json` and `path/model.safetensors` atomically (the folder appears whole).
 
     model:        a module (its `state_dict()` is saved) or a state dict.
     config:       a dataclass config or a JSON-compatible dict.
     architecture: short name stored in config.json, e.g. "must3r" or "pi3".
+    provenance:   optional JSON-compatible record of how the weights were made (recipe, data seeds,
+                  commit, measured metrics), stored as config.json's "provenance"; loaders ignore it.
     Returns the folder path.
     """
     from safetensors.torch import save_file
@@ -69,6 +75,8 @@ def save_backbone_folder(
         "architecture": str(architecture),
         "config": config_dict,
     }
+    if provenance:
+        header["provenance"] = dict(provenance)
     text = json.dumps(header, indent=2) + "\n"
     tensors = _tensors_for_saving(state)
     with atomic_dir(path) as tmp:

@@ -35,7 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-frames", type=int, help="use at most this many frames")
     parser.add_argument("--every", type=int, default=1, help="keep every k-th image / video frame")
     parser.add_argument("--fps", type=float, help="resample videos to this many frames per second")
-    parser.add_argument("--min-confidence", type=float, help="drop points below this confidence in exports")
+    parser.add_argument(
+        "--min-confidence",
+        type=float,
+        help="drop points below this confidence in exports (default: the model's recommendation, else 1.5)",
+    )
     parser.add_argument("--object-threshold", type=float, help="minimum class score of an instance")
     parser.add_argument("--mask-threshold", type=float, help="mask probability threshold")
     parser.add_argument("--voxel-size", type=float, help="keep one point per voxel of this size in exports")

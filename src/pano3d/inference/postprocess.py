@@ -47,7 +47,7 @@ class PostprocessConfig:
     overlap_threshold: float = 0.8
     iterations: int = 1
     semantic_min_probability: float = 0.0
-    min_confidence: float = DEFAULT_MIN_CONFIDENCE
+    min_confidence: float | None = None  # None: the model's recommendation, else DEFAULT_MIN_CONFIDENCE
     tile_elements: int = 1 << 23
     device: str = "cpu"  # where the tiles are computed (e.g. "cuda"); results always come back as numpy
 
@@ -62,7 +62,9 @@ class PostprocessConfig:
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:  # also refuses NaN
                 raise UserError(f"{flag} must be a probability in [0, 1], got {value}")
-        if not (math.isfinite(self.min_confidence) and self.min_confidence >= 0):
+        if self.min_confidence is not None and not (
+            math.isfinite(self.min_confidence) and self.min_confidence >= 0
+        ):
             raise UserError(
                 f"--min-confidence must be a finite number >= 0 (confidence is >= 1; default "
                 f"{DEFAULT_MIN_CONFIDENCE}), got {self.min_confidence}"
@@ -71,13 +73,24 @@ class PostprocessConfig:
             raise UserError("postprocess: iterations and tile_elements must be >= 1")
 
 
+def with_model_min_confidence(config: PostprocessConfig, model) -> PostprocessConfig:
+    """`config` with `min_confidence` filled in when unset: the model's recommended threshold
+    (`Pano3DConfig.min_confidence`), else DEFAULT_MIN_CONFIDENCE."""
+    if config.min_confidence is not None:
+        return config
+    recommended = getattr(getattr(model, "config", None), "min_confidence", None)
+    threshold = DEFAULT_MIN_CONFIDENCE if recommended is None else float(recommended)
+    return replace(config, min_confidence=threshold)
+
+
 @dataclass
 class ModelOutputs:
     """What the model returns for one sequence of N frames (torch or numpy, any float dtype).
 
     points (N, H, W, 3); conf (N, H, W); camera_poses (N, 4, 4) camera-to-world OpenCV;
     intrinsics (N, 3, 3); class_logits (K, C + 1); mask_logits (K, N, h, w);
-    query_embeddings (K, D) in the text space; logit_scale: the class-logit multiplier.
+    query_embeddings (K, D) in the text space; logit_scale: the class-logit multiplier;
+    depth (N, H, W): z of the per-view (own-camera) pointmaps, None when the model gives none.
     """
 
     points: torch.Tensor
@@ -88,6 +101,7 @@ class ModelOutputs:
     mask_logits: torch.Tensor
     query_embeddings: torch.Tensor | None = None
     logit_scale: float | None = None
+    depth: torch.Tensor | None = None
 
 
 @dataclass
@@ -333,7 +347,10 @@ def build_prediction(
     result = segment_queries(class_logits, mask_logits, (height, width), class_names, is_thing, config)
     points = _numpy(outputs.points, np.float32)
     confidence = _numpy(outputs.conf, np.float32)
+    depth = None if outputs.depth is None else _numpy(outputs.depth, np.float32)
     bad = ~(np.isfinite(points).all(axis=-1) & np.isfinite(confidence))
+    if depth is not None:
+        bad |= ~np.isfinite(depth)
     if bad.all():
         raise NonFiniteError(
             "the model produced no finite 3D point (all NaN/inf); the checkpoint is corrupt or its "
@@ -342,7 +359,11 @@ def build_prediction(
     if bad.any():  # never exported: confidence 0 is below every threshold; coordinates zeroed
         points, confidence = points.copy(), confidence.copy()
         points[bad], confidence[bad] = 0.0, 0.0
+        if depth is not None:
+            depth = depth.copy()
+            depth[bad] = 0.0
         notes.append(f"{int(bad.sum())} pixel(s) had a non-finite 3D point or confidence and were dropped")
+    config = with_model_min_confidence(config, None)
     valid = confidence >= config.min_confidence
     segments = segment_geometry(result.segments, result.instance[valid], points[valid])
     has_queries = outputs.query_embeddings is not None and outputs.logit_scale is not None
@@ -365,4 +386,5 @@ def build_prediction(
         logit_scale=float(outputs.logit_scale) if has_queries else None,
         notes=notes,
         min_confidence=config.min_confidence,
+        depth=depth,
     )

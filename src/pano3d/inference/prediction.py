@@ -75,6 +75,8 @@ class Prediction:
     panoptic score of every query, kept or not: the segments name the kept ones),
     query_class_logits (K, C + 1) float32 (last column = no object), logit_scale (the multiplier).
     min_confidence: the confidence threshold of exported point clouds (and of segment extents).
+    depth (N, H, W) float32 or None: per-view depth, the z of each frame's own-camera pointmap (the
+    network's direct depth estimate, in the units of `points`; 0 = dropped pixel).
     """
 
     images: np.ndarray
@@ -97,6 +99,7 @@ class Prediction:
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     text_encoder: str = ""
     text_template: str = "{}"
+    depth: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -141,6 +144,8 @@ class Prediction:
         top_id = max([s.id for s in self.segments], default=0)
         if self.instance.size and (int(self.instance.min()) < 0 or int(self.instance.max()) > top_id):
             raise ValueError(f"instance ids must be in [0, {top_id}] (the segment ids)")
+        if self.depth is not None and self.depth.shape != (n, h, w):
+            raise ValueError(f"depth must have shape {(n, h, w)}, got {self.depth.shape}")
         if self.query_mask_logits is not None and self.query_mask_logits.shape[1] != n:
             raise ValueError(f"query_mask_logits must be (K, {n}, h, w), got {self.query_mask_logits.shape}")
 
@@ -234,6 +239,7 @@ class Prediction:
             "query_class_logits": (self.query_class_logits, np.float32),
             "query_scores": (self.query_scores, np.float32),
             "logit_scale": (self.logit_scale, np.float32),
+            "depth": (self.depth, np.float32),
         }
         for key, (value, dtype) in optional.items():
             if value is not None:
@@ -278,6 +284,7 @@ class Prediction:
                 min_confidence=float(arrays.get("min_confidence", DEFAULT_MIN_CONFIDENCE)),
                 text_encoder=str(arrays.get("text_encoder", "")),
                 text_template=str(arrays.get("text_template", "{}")),
+                depth=arrays.get("depth"),
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise UserError(

@@ -26,7 +26,12 @@ from pano3d.geometry.cameras import (
     intrinsics_from_focal,
 )
 from pano3d.inference.inputs import InputFrames
-from pano3d.inference.postprocess import ModelOutputs, PostprocessConfig, build_prediction
+from pano3d.inference.postprocess import (
+    ModelOutputs,
+    PostprocessConfig,
+    build_prediction,
+    with_model_min_confidence,
+)
 from pano3d.inference.prediction import Prediction
 from pano3d.inference.resize import all_to_all_target_size, online_target_size, prepare_frames
 
@@ -101,7 +106,9 @@ class Predictor:
         self.model = model.eval()
         self.options = options or PredictOptions()
         self.options.validate()
-        self.options.postprocess = replace(self.options.postprocess, device=self.options.device)
+        self.options.postprocess = replace(
+            with_model_min_confidence(self.options.postprocess, model), device=self.options.device
+        )
         self.device = torch.device(self.options.device)
         self.model.to(self.device)
         self.class_names = list(model.class_names)
@@ -195,6 +202,7 @@ class Predictor:
             mask_logits=torch.cat(mask_parts, dim=1),
             query_embeddings=None if query_embeddings is None else query_embeddings[0].float().cpu(),
             logit_scale=self.model.logit_scale,
+            depth=local_points[..., 2].cpu(),
         )
 
     def _run_all_to_all(self, images: torch.Tensor, notes: list[str]) -> ModelOutputs:
@@ -222,6 +230,7 @@ class Predictor:
             mask_logits=s.mask_logits[0].to(torch.float16).cpu(),
             query_embeddings=None if s.query_embeddings is None else s.query_embeddings[0].float().cpu(),
             logit_scale=self.model.logit_scale,
+            depth=g.local_points[0, ..., 2].float().cpu(),
         )
 
 

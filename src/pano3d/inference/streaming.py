@@ -47,7 +47,7 @@ import torch
 
 from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE
-from pano3d.inference.postprocess import PostprocessConfig, segment_queries
+from pano3d.inference.postprocess import PostprocessConfig, segment_queries, with_model_min_confidence
 from pano3d.inference.resize import crop_resize, online_target_size
 from pano3d.utils.atomic import atomic_dir
 
@@ -209,7 +209,7 @@ def stream_predict(
     device = torch.device(options.device)
     model = model.eval().to(device)
     precision = resolve_precision(options.precision, device)
-    config = replace(options.postprocess, device=options.device)
+    config = replace(with_model_min_confidence(options.postprocess, model), device=options.device)
     class_names = list(model.class_names)
     is_thing = np.asarray(model.thing_classes, bool)
 
@@ -320,6 +320,7 @@ def _process_chunk(
         points, local_points, conf = g.points[0].float(), g.local_points[0].float(), g.conf[0].float()
         intrinsics, poses = cameras_from_geometry(local_points, points, conf)
         mask_logits = out.segmentation.mask_logits[0].float().cpu()
+        depth_np = local_points[..., 2].cpu().numpy()
         del out, g, local_points
         result = segment_queries(class_logits, mask_logits, (height, width), class_names, is_thing, config)
     instance = _instance_ids(result, num_queries)
@@ -339,6 +340,7 @@ def _process_chunk(
                 image=images[i],
                 points=points_np[i],
                 confidence=conf_np[i],
+                depth=depth_np[i],
                 semantic=result.semantic[i],
                 instance=instance[i],
                 camera_pose=poses_np[i],

@@ -1,7 +1,13 @@
 """The full Pano3D model: config and presets, the module, and model folders."""
 
 from pano3d.model.config import PRESET_NAMES, Pano3DConfig, pano3d_preset
-from pano3d.model.io import available_model_names, load_pano3d, resolve_model_path, save_pano3d
+from pano3d.model.io import (
+    available_model_names,
+    load_pano3d,
+    read_provenance,
+    resolve_model_path,
+    save_pano3d,
+)
 from pano3d.model.pano3d import Pano3D, Pano3DOutput, build_backbone
 
 __all__ = [
@@ -13,6 +19,7 @@ __all__ = [
     "build_backbone",
     "load_pano3d",
     "pano3d_preset",
+    "read_provenance",
     "resolve_model_path",
     "save_pano3d",
 ]

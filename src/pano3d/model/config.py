@@ -35,6 +35,8 @@ class Pano3DConfig:
     head:            sizes of the bridge, upscaler, mask decoder and class head.
     freeze_encoder:  keep the monocular encoder frozen (the paper does).
     freeze_decoder:  also freeze the geometry decoder and 3D heads (ablation; paper fine-tunes it).
+    min_confidence:  the confidence threshold of exported point clouds recommended for these
+                     weights (confidence scales differ between models); None = the library default.
     """
 
     backbone: BackboneKind = "online"
@@ -42,6 +44,7 @@ class Pano3DConfig:
     head: HeadConfig = field(default_factory=HeadConfig)
     freeze_encoder: bool = True
     freeze_decoder: bool = False
+    min_confidence: float | None = None
 
     def typed_backbone_config(self):
         """-> OnlineBackboneConfig | AllToAllBackboneConfig built (and validated) from `backbone_config`."""

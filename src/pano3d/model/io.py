@@ -20,7 +20,12 @@ from pathlib import Path
 
 import torch
 
-from pano3d.backbones.io import load_backbone_folder, load_state_strict, save_backbone_folder
+from pano3d.backbones.io import (
+    load_backbone_folder,
+    load_state_strict,
+    read_backbone_config,
+    save_backbone_folder,
+)
 from pano3d.config import from_dict, to_dict
 from pano3d.errors import UserError
 from pano3d.heads.config import HeadConfig
@@ -109,9 +114,34 @@ def _checked_materialised(model: Pano3D, path: Path) -> Pano3D:
     return model
 
 
-def save_pano3d(model: Pano3D, path: str | Path) -> Path:
-    """Write a Pano3D folder atomically (the folder appears whole or not at all)."""
-    return save_backbone_folder(model, to_dict(model.config), path, architecture=ARCHITECTURE)
+def save_pano3d(
+    model: Pano3D,
+    path: str | Path,
+    dtype: torch.dtype | None = None,
+    provenance: dict | None = None,
+) -> Path:
+    """Write a Pano3D folder atomically (the folder appears whole or not at all).
+
+    dtype: store floating-point weights in this dtype (e.g. torch.bfloat16 halves the folder;
+    `load_pano3d` computes in float32 either way). provenance: see `save_backbone_folder`.
+    """
+    state = model.state_dict()
+    if dtype is not None:
+        state = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}
+    return save_backbone_folder(
+        state, to_dict(model.config), path, architecture=ARCHITECTURE, provenance=provenance
+    )
+
+
+def read_provenance(path_or_name: str | Path) -> dict:
+    """The "provenance" record of a model folder or shipped name ({} when it has none)."""
+    import json
+
+    from pano3d.backbones.io import CONFIG_FILE
+
+    path = resolve_model_path(path_or_name)
+    read_backbone_config(path)  # validates the folder
+    return dict(json.loads((path / CONFIG_FILE).read_text(encoding="utf-8")).get("provenance", {}))
 
 
 def save_backbone_only(model: Pano3D, path: str | Path) -> Path:

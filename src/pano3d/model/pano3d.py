@@ -284,8 +284,11 @@ class Pano3D(nn.Module):
 
         return load_pano3d(path_or_name, device=device, head=head)
 
-    def save_pretrained(self, path: str | Path) -> Path:
-        """Write `path/config.json` + `path/model.safetensors` atomically."""
+    def save_pretrained(
+        self, path: str | Path, dtype: torch.dtype | None = None, provenance: dict | None = None
+    ) -> Path:
+        """Write `path/config.json` + `path/model.safetensors` atomically; `dtype` (e.g.
+        torch.bfloat16) stores the weights smaller, `provenance` records how they were made."""
         from pano3d.model.io import save_pano3d
 
-        return save_pano3d(self, path)
+        return save_pano3d(self, path, dtype=dtype, provenance=provenance)

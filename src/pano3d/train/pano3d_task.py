@@ -165,11 +165,7 @@ class Pano3DTask:
         cfg.head.text_template = self.config.text_template
         if cfg.head.class_head == "text":
             cfg.head.text_dim = int(embed_texts(names[:1], self.config.text_encoder).shape[1])
-        if self.config.init_from:
-            model = Pano3D.from_pretrained(self.config.init_from, head=cfg.head)
-            model.config.freeze_encoder, model.config.freeze_decoder = cfg.freeze_encoder, cfg.freeze_decoder
-        else:
-            model = Pano3D(cfg)
+        model = self._initial_model(cfg) if self.config.init_from else Pano3D(cfg)
         if cfg.head.class_head == "text":
             embeddings = embed_texts(names, self.config.text_encoder, self.config.text_template)
             model.set_class_embeddings(
@@ -181,6 +177,29 @@ class Pano3DTask:
             head=self.config.stage != "geometry",
         )
         return TwoPhaseModel(model, self.config.stage)
+
+    def _initial_model(self, cfg: Pano3DConfig) -> Pano3D:
+        """The model that `init_from` starts: its backbone (sizes and weights) always; its head
+        weights only when the folder's head config equals the requested one (else, e.g. for the
+        E / F / gamma ablations, the requested head is freshly initialised)."""
+        import dataclasses
+        import logging
+
+        source = Pano3D.from_pretrained(self.config.init_from, head=cfg.head)
+        wanted = dataclasses.replace(
+            source.config, head=cfg.head, freeze_encoder=cfg.freeze_encoder, freeze_decoder=cfg.freeze_decoder
+        )
+        if source.config.head == cfg.head:
+            source.config = wanted
+            return source
+        logging.getLogger(__name__).warning(
+            "init_from %s: its head config differs from the requested one; the head is freshly "
+            "initialised, the backbone weights are loaded",
+            self.config.init_from,
+        )
+        model = Pano3D(wanted)
+        model.backbone.load_state_dict(source.backbone.state_dict())
+        return model
 
     def _classes(self) -> tuple[list[str], list[bool]]:
         """The class list of the training data: the procedural classes, or the real dataset's set."""
@@ -328,7 +347,12 @@ class Pano3DTask:
         return totals
 
     def export(self, model: nn.Module, path: Path) -> Path:
+        """Write the trained Pano3D as a model folder. An online model records its training
+        resolution as `img_size`, the resolution `pano3d predict` then resizes inputs to."""
         inner = model.module.model if hasattr(model, "module") else model.model
+        size = self.config.transform.size
+        if inner.config.backbone == "online" and size and max(size) % inner.patch_size == 0:
+            inner.config.backbone_config = {**inner.config.backbone_config, "img_size": int(max(size))}
         folder = Path(path)
         if folder.suffix == ".safetensors":
             folder = folder.with_suffix("")

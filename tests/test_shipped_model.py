@@ -1,0 +1,62 @@
+"""The embedded default model `pano3d-synth-small`: shipped, loadable by name, documented, and as
+good on freshly generated held-out scenes as docs/results.md says (thresholds a little below the
+20-scene numbers there, since three scenes vary more)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pano3d.cli.main import main
+from pano3d.model import Pano3D, available_model_names, read_provenance
+from pano3d.model.io import weights_dir
+
+NAME = "pano3d-synth-small"
+HELD_OUT_SEED = 2_000_029  # scene_seed(2_000_029, i): never used in training (docs/results.md)
+# measured on held-out scenes 0-2 (the ones generated here): 2D mIoU 0.1074, mesh mIoU3D 0.0554,
+# PQ 0.1317, per-view AbsRel 22.9 %; the 20-scene numbers are in docs/results.md. Class-agnostic
+# AP50 is 0 there, so it has no threshold (a ">= 0" check could not fail).
+THRESHOLDS = {
+    ("iggt", "miou2d"): 0.09,
+    ("unite", "miou3d"): 0.045,
+    ("pq", "pq"): 0.11,
+}
+MAX_ABS_REL_PERCENT = 26.0
+
+
+def test_shipped_folder_is_small_and_records_its_recipe():
+    assert NAME in available_model_names()
+    folder = weights_dir() / NAME
+    assert sorted(p.name for p in folder.iterdir()) == ["config.json", "model.safetensors"]
+    assert sum(p.stat().st_size for p in folder.iterdir()) <= 25 * 2**20
+    record = read_provenance(NAME)
+    assert any("synth_small_stage2.yaml" in step for step in record["recipe"])
+    assert "train" in record["data_seeds"] and record["commit"]
+    model = Pano3D.from_pretrained(NAME)
+    assert model.default_resolution == 160 and model.config.backbone == "online"
+    assert model.config.head.text_encoder == "minilm" and len(model.class_names) == 18
+
+
+@pytest.mark.slow
+def test_metrics_on_fresh_held_out_scenes(tmp_path):
+    data = tmp_path / "held_out"
+    argv = ["synth", str(data), "--scenes", "3", "--frames", "24", "--size", "160x160"]
+    assert main([*argv, "--seed", str(HELD_OUT_SEED), "--quiet"]) == 0
+    report = tmp_path / "report.json"
+    assert main(["eval", "--data", str(data), "--model", NAME, "-o", str(report), "--quiet"]) == 0
+    aggregate = json.loads(report.read_text())["aggregate"]
+    for (protocol, key), threshold in THRESHOLDS.items():
+        assert aggregate[protocol][key] >= threshold, (protocol, key, aggregate[protocol][key])
+    assert aggregate["iggt"]["depth_abs_rel"] <= MAX_ABS_REL_PERCENT
+
+
+@pytest.mark.slow
+def test_demo_runs_on_the_default_model(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "-o", str(out), "--frames", "8"]) == 0
+    printed = capsys.readouterr().out
+    assert "metrics on held-out scene demo_0000" in printed and "2D mIoU" in printed
+    report = json.loads((out / "metrics.json").read_text())
+    assert report["aggregate"]["iggt"]["miou2d"] > 0
+    assert (out / "prediction" / "demo_0000" / "viewer.html").is_file()
