@@ -29,12 +29,15 @@ VERTEX_DTYPE = np.dtype(
 _PLY_TYPES = {"<f4": "float", "|u1": "uchar", "<i4": "int"}
 
 
-def ply_header(num_points: int) -> bytes:
+def ply_header(num_points: int, count_width: int | None = None, comment: str = "written by pano3d") -> bytes:
+    """Binary PLY header of `VERTEX_DTYPE` vertices. count_width: write the vertex count zero-padded
+    to this many digits, so that a streaming writer can patch it in place (same header length)."""
+    count = f"{num_points}" if count_width is None else f"{num_points:0{count_width}d}"
     lines = [
         "ply",
         "format binary_little_endian 1.0",
-        "comment written by pano3d",
-        f"element vertex {num_points}",
+        f"comment {comment}",
+        f"element vertex {count}",
     ]
     lines += [f"property {_PLY_TYPES[VERTEX_DTYPE[name].str]} {name}" for name in VERTEX_DTYPE.names]
     lines.append("end_header")

@@ -363,7 +363,7 @@ def build_prediction(
             depth = depth.copy()
             depth[bad] = 0.0
         notes.append(f"{int(bad.sum())} pixel(s) had a non-finite 3D point or confidence and were dropped")
-    config = with_model_min_confidence(config, None)
+    config = with_model_min_confidence(config, model=None)  # unset: the library default
     valid = confidence >= config.min_confidence
     segments = segment_geometry(result.segments, result.instance[valid], points[valid])
     has_queries = outputs.query_embeddings is not None and outputs.logit_scale is not None

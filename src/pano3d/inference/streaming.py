@@ -46,26 +46,17 @@ import numpy as np
 import torch
 
 from pano3d.errors import UserError
-from pano3d.export.ply import VERTEX_DTYPE
+from pano3d.export.ply import VERTEX_DTYPE, ply_header
 from pano3d.inference.postprocess import PostprocessConfig, segment_queries, with_model_min_confidence
 from pano3d.inference.resize import crop_resize, online_target_size
 from pano3d.utils.atomic import atomic_dir
 
-_PLY_TYPES = {"<f4": "float", "|u1": "uchar", "<i4": "int"}
 _COUNT_WIDTH = 12  # the vertex count is written zero-padded to this width, then patched in place
 
 
 def ply_stream_header(num_points: int) -> bytes:
     """PLY header with a fixed-width (zero-padded) vertex count, so it can be rewritten in place."""
-    lines = [
-        "ply",
-        "format binary_little_endian 1.0",
-        "comment written by pano3d (streaming)",
-        f"element vertex {num_points:0{_COUNT_WIDTH}d}",
-    ]
-    lines += [f"property {_PLY_TYPES[VERTEX_DTYPE[name].str]} {name}" for name in VERTEX_DTYPE.names]
-    lines.append("end_header")
-    return ("\n".join(lines) + "\n").encode("ascii")
+    return ply_header(num_points, count_width=_COUNT_WIDTH, comment="written by pano3d (streaming)")
 
 
 class PlyAppender:

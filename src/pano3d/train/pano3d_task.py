@@ -15,6 +15,8 @@ and the geometry loss runs on both phases' pointmaps.
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -47,6 +49,7 @@ from pano3d.model.config import Pano3DConfig, pano3d_preset
 from pano3d.train.optim import ParamGroupSpec, group_by_prefix
 from pano3d.train.task import Split, StepOutput
 
+logger = logging.getLogger(__name__)
 Stage = Literal["geometry", "joint", "semantic"]
 # dataset -> the class set its reader maps labels to
 _REAL_CLASS_SETS = {
@@ -182,9 +185,6 @@ class Pano3DTask:
         """The model that `init_from` starts: its backbone (sizes and weights) always; its head
         weights only when the folder's head config equals the requested one (else, e.g. for the
         E / F / gamma ablations, the requested head is freshly initialised)."""
-        import dataclasses
-        import logging
-
         source = Pano3D.from_pretrained(self.config.init_from, head=cfg.head)
         wanted = dataclasses.replace(
             source.config, head=cfg.head, freeze_encoder=cfg.freeze_encoder, freeze_decoder=cfg.freeze_decoder
@@ -192,7 +192,7 @@ class Pano3DTask:
         if source.config.head == cfg.head:
             source.config = wanted
             return source
-        logging.getLogger(__name__).warning(
+        logger.warning(
             "init_from %s: its head config differs from the requested one; the head is freshly "
             "initialised, the backbone weights are loaded",
             self.config.init_from,
