@@ -3,8 +3,11 @@
 Each (backbone, preset, frames, dtype) cell runs in a fresh subprocess so that its peak RSS is its
 own. Online backbone: encode all frames, one memory update with up to 20 linspace keyframes, then
 render every frame in chunks of 8 (the predict pipeline). All-to-all: one forward over all frames.
-Preset `official` means `official_224` for the online backbone. Each row records wall and CPU
-(process) time, the load average and the machine (CPU flags, torch version, threads); a cell
+Preset `official` means `official_224` for the online backbone. The linears run as `pano3d predict`
+runs them on CPU (`pano3d.layers.onednn_linear`: oneDNN, weights prepacked for an online run of
+more than one chunk); `--linears plain` keeps plain `nn.Linear`. One warm-up pass over 2 frames
+(first allocations) precedes the timed pass; the peak RSS includes it. Each row records wall and
+CPU (process) time, the load average and the machine (CPU flags, torch version, threads); a cell
 that fails (e.g. out of memory) or times out ends that (backbone, preset, dtype) sweep.
 
     python benchmarks/backbone_speed.py --backbones online all_to_all --presets small base \
@@ -38,9 +41,26 @@ def build(backbone: str, preset: str):
     return AllToAllBackbone(all_to_all_preset(preset)).eval()
 
 
-def run_cell(backbone: str, preset: str, frames: int, size: int, dtype: str, chunk: int) -> dict:
+def _run(model, backbone: str, images: torch.Tensor, chunk: int) -> None:
+    frames = images.shape[1]
+    if backbone == "online":
+        keyframes = sorted({int(i) for i in np.linspace(0, frames - 1, min(20, frames)).round()})
+        memory, _ = model.update(model.encode(images[:, keyframes]))
+        for s in range(0, frames, chunk):
+            model.render(model.encode(images[:, s : s + chunk]), memory)
+    else:
+        model(images)
+
+
+def run_cell(
+    backbone: str, preset: str, frames: int, size: int, dtype: str, chunk: int, linears: str = "auto"
+) -> dict:
+    from pano3d.layers.onednn_linear import use_onednn_linears
+
     torch.manual_seed(0)
     model = build(backbone, preset)
+    prepack = backbone == "online" and frames > chunk
+    onednn = use_onednn_linears(model, prepack=prepack) if linears == "auto" else 0
     if backbone == "all_to_all":
         size = size // 14 * 14
     images = torch.rand(1, frames, 3, size, size)
@@ -51,14 +71,9 @@ def run_cell(backbone: str, preset: str, frames: int, size: int, dtype: str, chu
     )
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     with torch.inference_mode(), ctx:
+        _run(model, backbone, images[:, :2], chunk)  # warm-up
         start, cpu = time.perf_counter(), time.process_time()
-        if backbone == "online":
-            keyframes = sorted({int(i) for i in np.linspace(0, frames - 1, min(20, frames)).round()})
-            memory, _ = model.update(model.encode(images[:, keyframes]))
-            for s in range(0, frames, chunk):
-                model.render(model.encode(images[:, s : s + chunk]), memory)
-        else:
-            model(images)
+        _run(model, backbone, images, chunk)
         seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     return {
         "backbone": backbone,
@@ -74,6 +89,7 @@ def run_cell(backbone: str, preset: str, frames: int, size: int, dtype: str, chu
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "rss_before_mb": rss_before / 1024,
         "params": sum(p.numel() for p in model.parameters()),
+        "linears": ("onednn prepacked" if prepack else "onednn") if onednn else "plain",
     }
 
 
@@ -86,12 +102,13 @@ def main() -> None:
     parser.add_argument("--dtypes", nargs="+", default=["fp32", "bf16"])
     parser.add_argument("--chunk", type=int, default=8)
     parser.add_argument("--timeout", type=float, default=900)
+    parser.add_argument("--linears", choices=["auto", "plain"], default="auto")
     parser.add_argument("-o", "--output", default="benchmarks/results/backbone_speed.json")
     parser.add_argument("--cell", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.cell:
         b, p, f, s, d = args.cell
-        print(json.dumps(run_cell(b, p, int(f), int(s), d, args.chunk)))
+        print(json.dumps(run_cell(b, p, int(f), int(s), d, args.chunk, args.linears)))
         return
     from pano3d.utils.machine import machine_info
 
@@ -103,7 +120,7 @@ def main() -> None:
             for d in args.dtypes:
                 for f in args.frames:
                     cmd = [sys.executable, __file__, "--cell", b, p, str(f), str(args.size), d]
-                    cmd += ["--chunk", str(args.chunk)]
+                    cmd += ["--chunk", str(args.chunk), "--linears", args.linears]
                     try:
                         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
                     except subprocess.TimeoutExpired:

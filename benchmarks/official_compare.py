@@ -15,11 +15,15 @@ Calls (the official CPU timing anchors of tests/fixtures/{must3r,pi3}/official_c
           raw = dec(all 10, mem, render=True). Ours: the same through `OnlineBackbone.decode`.
   pi3:    out = Pi3()(4 frames 224x224 in [0,1]). Ours: `AllToAllBackbone(images)`.
 
-Runs are interleaved (official, ours fp32, ours bf16, official, ...) so that a background load
-hits every side alike; each side reports min over `--repeats` of wall and CPU (process) time, and
-the load average is recorded before and after. The official code refuses bf16 without CUDA, so
-the bf16 ratio is against the official float32 run. Outputs: max |ours - official| / max|official|
-per output tensor (`rel_err`), and ||ours - official|| / ||official|| (`rel_err_norm`).
+Ours runs with its linears on oneDNN, dense weights (`pano3d.layers.onednn_linear`, as
+`pano3d predict` runs a single chunk on CPU); the `ours_fp32_plain` side (off with
+`--no-plain-side`) is a second copy with plain `nn.Linear` (MKL sgemm), to show what that adds.
+Runs are interleaved (official, ours fp32, ours fp32 plain, ours bf16, official, ...) so that a
+background load hits every side alike; each side reports min over `--repeats` of wall and CPU
+(process) time, and the load average is recorded before and after. The official code refuses
+bf16 without CUDA, so the bf16 ratio is against the official float32 run. Outputs: per output
+tensor, max |ours - official| / max|official| (`rel_err`) and ||ours - official|| / ||official||
+(`rel_err_norm`).
 
     python benchmarks/official_compare.py --official-root /tmp/official --extra-path /tmp/offdeps \
         --models must3r pi3 --repeats 3 -o benchmarks/results/official_compare.json
@@ -72,6 +76,7 @@ def _timed(fn):
 
 
 def setup_must3r(frames: int, size: int):
+    """(official call, build ours, call ours(model), parameter count) for the MUSt3R sequence."""
     from must3r.model import Dust3rEncoder, MUSt3R  # noqa: F401  (the eval'd strings use them)
 
     from pano3d.backbones.online import OnlineBackbone
@@ -87,10 +92,13 @@ def setup_must3r(frames: int, size: int):
         "args": Namespace(encoder=enc_str, decoder=dec_str.replace("landscape_only=False, ", "")),
     }
     config, state = convert_checkpoint(ckpt)
-    with torch.device("meta"):
-        ours = OnlineBackbone(config)
-    ours.load_state_dict(state, strict=True, assign=True)
-    ours.eval()
+
+    def build_ours():  # shares the official weight storage (assign=True)
+        with torch.device("meta"):
+            ours = OnlineBackbone(config)
+        ours.load_state_dict(state, strict=True, assign=True)
+        return ours.eval()
+
     images = torch.rand(frames, 3, size, size) * 2 - 1
     ts = torch.tensor([[size, size]] * frames)
     kf = list(range(0, frames, 2))
@@ -101,16 +109,22 @@ def setup_must3r(frames: int, size: int):
         _, raw = dec(x[None], pos[None], ts[None], mem, render=True)
         return {"raw": raw}
 
-    def mine():
+    def call_ours(ours):
         e = ours.encode_normalized(images[None])
         mem, _ = ours.decode(e.tokens[:, kf], e.pos[:, kf], ts[None, kf], None, render=False)
         _, raw = ours.decode(e.tokens, e.pos, ts[None], mem, render=True)
         return {"raw": raw}
 
-    return official, mine, sum(p.numel() for p in ours.parameters())
+    return (
+        official,
+        build_ours,
+        call_ours,
+        sum(p.numel() for p in enc.parameters()) + sum(p.numel() for p in dec.parameters()),
+    )
 
 
 def setup_pi3(frames: int, size: int):
+    """(official call, build ours, call ours(model), parameter count) for one Pi3 forward."""
     from pi3.models.pi3 import Pi3
 
     from pano3d.backbones.all_to_all.loading import build_from_state_dict
@@ -120,26 +134,37 @@ def setup_pi3(frames: int, size: int):
     official_model = Pi3().eval()
     state = official_model.state_dict()
     config = infer_pi3_config(state)
-    ours = build_from_state_dict(config, state, where="official Pi3()", dtype=None).eval()
+
+    def build_ours():
+        return build_from_state_dict(config, state, where="official Pi3()", dtype=None).eval()
+
     size = size // 14 * 14
     images = torch.rand(1, frames, 3, size, size)
+    keys = ("points", "local_points", "conf", "camera_poses")
 
     def official():
         out = official_model(images)
-        return {k: out[k] for k in ("points", "local_points", "conf", "camera_poses")}
+        return {k: out[k] for k in keys}
 
-    def mine():
+    def call_ours(ours):
         out = ours(images).raw
-        return {k: out[k] for k in ("points", "local_points", "conf", "camera_poses")}
+        return {k: out[k] for k in keys}
 
-    return official, mine, sum(p.numel() for p in ours.parameters())
+    return official, build_ours, call_ours, sum(p.numel() for p in official_model.parameters())
 
 
-def compare(name: str, frames: int, size: int, repeats: int, bf16: bool) -> dict:
-    official, mine, params = (setup_must3r if name == "must3r" else setup_pi3)(frames, size)
-    sides = {"official_fp32": (official, None), "ours_fp32": (mine, None)}
+def compare(name: str, frames: int, size: int, repeats: int, bf16: bool, plain_side: bool) -> dict:
+    from pano3d.layers.onednn_linear import use_onednn_linears
+
+    official, build_ours, call_ours, params = (setup_must3r if name == "must3r" else setup_pi3)(frames, size)
+    ours = build_ours()
+    onednn = use_onednn_linears(ours)
+    sides = {"official_fp32": (official, None), "ours_fp32": (lambda: call_ours(ours), None)}
+    if plain_side and onednn:
+        ours_plain = build_ours()  # plain nn.Linear (MKL sgemm)
+        sides["ours_fp32_plain"] = (lambda: call_ours(ours_plain), None)
     if bf16:
-        sides["ours_bf16"] = (mine, torch.bfloat16)
+        sides["ours_bf16"] = (lambda: call_ours(ours), torch.bfloat16)
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in sides}
     outputs: dict[str, dict] = {}
     load_before = os.getloadavg()
@@ -152,7 +177,7 @@ def compare(name: str, frames: int, size: int, repeats: int, bf16: bool) -> dict
                 outputs[side] = out
                 times[side].append((wall, cpu))
                 print(
-                    f"  {name} {side:<14} wall {wall:7.2f} s  cpu {cpu:7.2f} s  load {os.getloadavg()[0]:.2f}"
+                    f"  {name} {side:<16} wall {wall:7.2f} s  cpu {cpu:7.2f} s  load {os.getloadavg()[0]:.2f}"
                 )
     ref = outputs["official_fp32"]
     result = {
@@ -160,6 +185,7 @@ def compare(name: str, frames: int, size: int, repeats: int, bf16: bool) -> dict
         "frames": frames,
         "size": size,
         "params": params,
+        "onednn_linears": onednn,
         "repeats": repeats,
         "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
@@ -195,6 +221,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--no-bf16", action="store_true")
+    parser.add_argument(
+        "--no-plain-side", action="store_true", help="skip the run of ours with plain nn.Linear (MKL sgemm)"
+    )
     parser.add_argument("-o", "--output", default="benchmarks/results/official_compare.json")
     args = parser.parse_args()
     if args.threads:
@@ -209,16 +238,16 @@ def main() -> None:
     results = []
     for name in args.models:
         frames = args.must3r_frames if name == "must3r" else args.pi3_frames
-        results.append(compare(name, frames, args.size, args.repeats, bf16))
+        results.append(compare(name, frames, args.size, args.repeats, bf16, not args.no_plain_side))
     print(
-        f"\n{'model':<8}{'side':<15}{'min wall s':>11}{'min cpu s':>10}{'frames/s':>9}"
+        f"\n{'model':<8}{'side':<17}{'min wall s':>11}{'min cpu s':>10}{'frames/s':>9}"
         f"{'x wall':>8}{'x cpu':>7}  max rel err vs official fp32"
     )
     for r in results:
         for side, row in r["sides"].items():
             errs = ", ".join(f"{k} {v:.1e}" for k, v in row["rel_err_vs_official_fp32"].items())
             print(
-                f"{r['model']:<8}{side:<15}{row['min_wall_s']:>11.2f}{row['min_cpu_s']:>10.2f}"
+                f"{r['model']:<8}{side:<17}{row['min_wall_s']:>11.2f}{row['min_cpu_s']:>10.2f}"
                 f"{row['frames_per_s']:>9.2f}{row['speedup_wall']:>8.2f}{row['speedup_cpu']:>7.2f}  {errs}"
             )
         print(f"        load average before {r['load_average_before']} after {r['load_average_after']}")

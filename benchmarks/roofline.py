@@ -91,12 +91,12 @@ def main() -> None:
         compare = json.loads(compare_path.read_text())
         peak = json.loads(peak_path.read_text())["gflops"]
         threads = compare.get("threads", 1)
-        print(f"\n{'model':<8}{'side':<15}{'GFLOP/s wall':>13}{'GFLOP/s cpu':>12}{'peak':>8}"
+        print(f"\n{'model':<8}{'side':<17}{'GFLOP/s wall':>13}{'GFLOP/s cpu':>12}{'peak':>8}"
               f"{'% wall':>8}{'% cpu':>7}")  # fmt: skip
         for result in compare["results"]:
             total = flops[result["model"]]["total"]
             for side, row in result["sides"].items():
-                dtype_peak = peak["bf16_autocast" if side.endswith("bf16") else "fp32"]
+                dtype_peak = peak["bf16" if side.endswith("bf16") else "fp32"]
                 wall = total / row["min_wall_s"] / 1e9
                 cpu = total / (row["min_cpu_s"] / threads) / 1e9
                 rows.append(
@@ -110,7 +110,7 @@ def main() -> None:
                         "fraction_cpu": cpu / dtype_peak,
                     }
                 )
-                print(f"{result['model']:<8}{side:<15}{wall:>13.1f}{cpu:>12.1f}{dtype_peak:>8.1f}"
+                print(f"{result['model']:<8}{side:<17}{wall:>13.1f}{cpu:>12.1f}{dtype_peak:>8.1f}"
                       f"{100 * wall / dtype_peak:>7.0f}%{100 * cpu / dtype_peak:>6.0f}%")  # fmt: skip
     else:
         print(f"({compare_path} or {peak_path} missing: FLOPs only)")

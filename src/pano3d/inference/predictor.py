@@ -34,6 +34,7 @@ from pano3d.inference.postprocess import (
 )
 from pano3d.inference.prediction import Prediction
 from pano3d.inference.resize import all_to_all_target_size, online_target_size, prepare_frames
+from pano3d.layers.onednn_linear import clear_prepacked, use_onednn_linears
 
 Precision = Literal["auto", "fp32", "bf16"]
 
@@ -100,7 +101,12 @@ def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor | Non
 
 
 class Predictor:
-    """Runs a `Pano3D` model on decoded frames and post-processes the result into a `Prediction`."""
+    """Runs a `Pano3D` model on decoded frames and post-processes the result into a `Prediction`.
+
+    On CPU the model's linear layers are converted in place to `OneDNNLinear` (same parameters
+    and outputs, faster CPU matmuls at inference, plain `nn.Linear` in training); their weights
+    are prepacked for the duration of a prediction that renders more than one chunk.
+    """
 
     def __init__(self, model, options: PredictOptions | None = None) -> None:
         self.model = model.eval()
@@ -159,11 +165,14 @@ class Predictor:
         precision = _precision_context(self.options.precision, self.device)
         notes.append(f"precision {precision.name} on {self.device}")
         self._autocast = precision.autocast
-        with torch.inference_mode():
-            if self.model.config.backbone == "online":
-                outputs = self._run_online(tensor, notes)
-            else:
-                outputs = self._run_all_to_all(tensor, notes)
+        online = self.model.config.backbone == "online"
+        if self.device.type == "cpu":
+            use_onednn_linears(self.model, prepack=online and len(resized) > self.options.render_chunk)
+        try:
+            with torch.inference_mode():
+                outputs = self._run_online(tensor, notes) if online else self._run_all_to_all(tensor, notes)
+        finally:
+            clear_prepacked(self.model)  # the copies would double the weights' memory between calls
         prediction = build_prediction(
             outputs, resized, list(names), self.class_names, self.is_thing, self.options.postprocess, notes
         )

@@ -45,8 +45,7 @@ def all_to_all_target_size(
     """(H, W) multiples of `patch`, same aspect ratio as (height, width), H*W <= max_pixels."""
     if not patch * patch <= max_pixels <= MAX_PIXELS:
         raise UserError(
-            f"--max-pixels {max_pixels}: must be between {patch * patch} and {MAX_PIXELS:,} "
-            "(default 255,000)"
+            f"--max-pixels {max_pixels}: must be between {patch * patch} and {MAX_PIXELS:,} (default 255,000)"
         )
     scale = math.sqrt(max_pixels / float(height * width))
     h = max(patch, int(height * scale) // patch * patch)

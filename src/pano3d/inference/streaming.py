@@ -49,6 +49,7 @@ from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
 from pano3d.inference.postprocess import PostprocessConfig, segment_queries, with_model_min_confidence
 from pano3d.inference.resize import crop_resize, online_target_size
+from pano3d.layers.onednn_linear import clear_prepacked, use_onednn_linears
 from pano3d.utils.atomic import atomic_dir
 
 _COUNT_WIDTH = 12  # the vertex count is written zero-padded to this width, then patched in place
@@ -199,6 +200,8 @@ def stream_predict(
     start = time.perf_counter()
     device = torch.device(options.device)
     model = model.eval().to(device)
+    if device.type == "cpu":
+        use_onednn_linears(model, prepack=True)  # every chunk reuses the reordered weights
     precision = resolve_precision(options.precision, device)
     config = replace(with_model_min_confidence(options.postprocess, model), device=options.device)
     class_names = list(model.class_names)
@@ -268,6 +271,7 @@ def stream_predict(
             if batch:
                 done = flush(batch, done)
         finally:
+            clear_prepacked(model)
             if ply is not None:
                 ply.close()
         if not names:
