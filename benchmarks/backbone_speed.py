@@ -4,8 +4,8 @@ Each (backbone, preset, frames, dtype) cell runs in a fresh subprocess so that i
 own. Online backbone: encode all frames, one memory update with up to 20 linspace keyframes, then
 render every frame in chunks of 8 (the predict pipeline). All-to-all: one forward over all frames.
 Preset `official` means `official_224` for the online backbone. The linears run as `pano3d predict`
-runs them on CPU (`pano3d.layers.onednn_linear`: oneDNN, weights prepacked for an online run of
-more than one chunk); `--linears plain` keeps plain `nn.Linear`. One warm-up pass over 2 frames
+runs them on CPU (`pano3d.layers.onednn_linear`: oneDNN, weights prepacked under bf16);
+`--linears plain` keeps plain `nn.Linear`. One warm-up pass over 2 frames
 (first allocations) precedes the timed pass; the peak RSS includes it. Each row records wall and
 CPU (process) time, the load average and the machine (CPU flags, torch version, threads); a cell
 that fails (e.g. out of memory) or times out ends that (backbone, preset, dtype) sweep.
@@ -59,7 +59,7 @@ def run_cell(
 
     torch.manual_seed(0)
     model = build(backbone, preset)
-    prepack = backbone == "online" and frames > chunk
+    prepack = dtype == "bf16"  # as Predictor.predict
     onednn = use_onednn_linears(model, prepack=prepack) if linears == "auto" else 0
     if backbone == "all_to_all":
         size = size // 14 * 14

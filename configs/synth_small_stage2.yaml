@@ -5,7 +5,9 @@ run_dir: runs/synth_small_stage2
 steps: 1400
 seed: 0
 device: auto
-precision: fp32                  # measured: bf16 autocast is not faster at this model size (benchmarks/NOTES.md)
+# fp32: how the shipped weights were made. Measured since (docs/performance.md §6): bf16 autocast
+# is 3-8 % faster per step at this size; pass precision=bf16 for new runs.
+precision: fp32
 eval_every: 500
 task:
   name: pano3d

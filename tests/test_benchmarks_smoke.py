@@ -29,6 +29,31 @@ def test_matmul_peak(tmp_path):
     assert set(record["gflops"]) == {"fp32", "bf16", "bf16_autocast"} and "load_average_before" in record
 
 
+def test_bf16_leaves_the_demo_segmentation_unchanged(tmp_path):
+    """The shipped model on the demo scene, fp32 vs bf16 autocast (measured: 99.90 % of the pixels
+    keep their class, 2D mIoU 7.37 % vs 7.36 %; docs/performance.md §1)."""
+    import torch
+
+    from pano3d.train.autocast import probe_bf16
+
+    if not probe_bf16(torch.device("cpu")):
+        pytest.skip("no bf16 autocast on this CPU")
+    out = tmp_path / "s.json"
+    _run("bf16_segmentation.py", "--scenes", "1", "-o", str(out))
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["semantic_agreement"] >= 0.995 and row["instance_agreement"] >= 0.995
+    assert abs(row["miou2d"]["fp32"] - row["miou2d"]["bf16"]) <= 0.005
+    assert row["points_max_rel_err"] <= 1e-2
+
+
+def test_prepack_speed_tiny(tmp_path):
+    out = tmp_path / "p.json"
+    args = ["--preset", "tiny", "--frames", "3", "--size", "32", "--repeats", "1", "-o", str(out)]
+    _run("prepack_speed.py", *args)
+    seconds = json.loads(out.read_text())["seconds"]
+    assert set(seconds) == {"fp32 dense", "fp32 prepacked", "bf16 dense", "bf16 prepacked"}
+
+
 def test_backbone_speed_tiny(tmp_path):
     out = tmp_path / "b.json"
     _run(

@@ -154,26 +154,34 @@ def test_export_threshold_follows_the_model_recommendation(assets):
     assert Predictor(model, explicit).predict(frames).min_confidence == 2.0
 
 
-@pytest.mark.parametrize("frames", [3, 5])  # one render chunk (dense weights), two (prepacked)
-def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, frames, monkeypatch):
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])  # dense weights; bf16 prepacked
+def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, precision, monkeypatch):
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.layers import onednn_linear
+    from pano3d.train.autocast import probe_bf16
 
     if not onednn_linear.onednn_linear_supported():
         pytest.skip("oneDNN linear unavailable")
-    scene = generate_scene(13, frames=frames, size=(64, 48))
+    if precision == "bf16" and not probe_bf16(torch.device("cpu")):
+        pytest.skip("no bf16 autocast on this CPU")
+    scene = generate_scene(13, frames=5, size=(64, 48))
     model = Pano3D.from_pretrained(assets / "online")
-    options = PredictOptions(resolution=64, precision="fp32", render_chunk=4)
+    options = PredictOptions(resolution=64, precision=precision, render_chunk=4)
     calls = []
     real = onednn_linear.use_onednn_linears
     spy = lambda module, prepack: calls.append(prepack) or real(module, prepack)  # noqa: E731
     monkeypatch.setattr("pano3d.inference.predictor.use_onednn_linears", spy)
     fast = Predictor(model, options).predict(list(scene.images))
-    assert calls == [frames > 4]
+    assert calls == [precision == "bf16"]
     assert any(type(m) is onednn_linear.OneDNNLinear for m in model.modules())
     assert not any(onednn_linear._PREPACKED.get(m) for m in model.modules())  # freed after the call
     monkeypatch.setattr("pano3d.inference.predictor.use_onednn_linears", lambda *a, **k: 0)
     onednn_linear.restore_linears(model)
     plain = Predictor(model, options).predict(list(scene.images))
-    np.testing.assert_allclose(fast.points, plain.points, rtol=1e-4, atol=1e-5)
-    np.testing.assert_array_equal(fast.semantic, plain.semantic)
+    if precision == "fp32":
+        np.testing.assert_allclose(fast.points, plain.points, rtol=1e-4, atol=1e-5)
+        np.testing.assert_array_equal(fast.semantic, plain.semantic)
+    else:  # bf16 rounding: the same function, not the same bits
+        scale = np.abs(plain.points).max()
+        assert np.abs(fast.points - plain.points).max() <= 3e-2 * scale
+        assert (fast.semantic == plain.semantic).mean() >= 0.95

@@ -104,8 +104,9 @@ class Predictor:
     """Runs a `Pano3D` model on decoded frames and post-processes the result into a `Prediction`.
 
     On CPU the model's linear layers are converted in place to `OneDNNLinear` (same parameters
-    and outputs, faster CPU matmuls at inference, plain `nn.Linear` in training); their weights
-    are prepacked for the duration of a prediction that renders more than one chunk.
+    and outputs, faster CPU matmuls at inference, plain `nn.Linear` in training). Under bf16 their
+    weights are prepacked in bf16 for the duration of a prediction (10 % faster on the MUSt3R-size
+    model at 26 frames: autocast would re-cast every weight for each render chunk).
     """
 
     def __init__(self, model, options: PredictOptions | None = None) -> None:
@@ -167,12 +168,12 @@ class Predictor:
         self._autocast = precision.autocast
         online = self.model.config.backbone == "online"
         if self.device.type == "cpu":
-            use_onednn_linears(self.model, prepack=online and len(resized) > self.options.render_chunk)
+            use_onednn_linears(self.model, prepack=precision.dtype is torch.bfloat16)
         try:
             with torch.inference_mode():
                 outputs = self._run_online(tensor, notes) if online else self._run_all_to_all(tensor, notes)
         finally:
-            clear_prepacked(self.model)  # the copies would double the weights' memory between calls
+            clear_prepacked(self.model)  # the copies would add to the weights' memory between calls
         prediction = build_prediction(
             outputs, resized, list(names), self.class_names, self.is_thing, self.options.postprocess, notes
         )
