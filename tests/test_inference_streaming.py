@@ -125,3 +125,16 @@ def test_failure_leaves_no_partial_output(model, tmp_path):
 
 def test_header_count_is_fixed_width():
     assert len(ply_stream_header(0)) == len(ply_stream_header(123_456_789))
+
+
+def test_streaming_options_carry_the_predict_options():
+    from pano3d.inference.postprocess import PostprocessConfig
+    from pano3d.inference.predictor import PredictOptions
+    from pano3d.inference.streaming import StreamingOptions
+
+    post = PostprocessConfig(min_confidence=2.0)
+    predict = PredictOptions(keyframes=7, render_chunk=3, resolution=96, precision="fp32", postprocess=post)
+    streaming = StreamingOptions.from_predict_options(predict, write_npz=False)
+    assert (streaming.keyframes, streaming.chunk, streaming.resolution) == (7, 3, 96)
+    assert streaming.precision == "fp32" and streaming.device == "cpu" and streaming.postprocess is post
+    assert streaming.write_npz is False

@@ -156,14 +156,7 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
     model = load_model(args.model, args.device)
     if model.config.backbone != "online":
         raise UserError("--stream needs a model with the online backbone (this one is all-to-all)")
-    streaming = StreamingOptions(
-        keyframes=options.keyframes,
-        chunk=options.render_chunk,
-        resolution=options.resolution,
-        precision=options.precision,
-        device=options.device,
-        postprocess=options.postprocess,
-    )
+    streaming = StreamingOptions.from_predict_options(options)
     summary = stream_predict(model, FrameFiles(paths), args.output, streaming)
     sys.stdout.write(
         f"frames    {summary.num_frames} (streamed, {len(summary.keyframes)} keyframes)\n"

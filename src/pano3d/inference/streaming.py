@@ -41,6 +41,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -51,6 +52,9 @@ from pano3d.inference.postprocess import PostprocessConfig, segment_queries, wit
 from pano3d.inference.resize import crop_resize, online_target_size
 from pano3d.layers.onednn_linear import clear_prepacked, use_onednn_linears
 from pano3d.utils.atomic import atomic_dir
+
+if TYPE_CHECKING:
+    from pano3d.inference.predictor import PredictOptions
 
 _COUNT_WIDTH = 12  # the vertex count is written zero-padded to this width, then patched in place
 
@@ -125,6 +129,19 @@ class StreamingOptions:
     compress_npz: bool = False
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
     on_chunk: Callable[[int, int], None] | None = None  # called with (frames done, rss MiB)
+
+    @classmethod
+    def from_predict_options(cls, options: PredictOptions, **overrides) -> StreamingOptions:
+        """The streaming run of the same settings as a whole-sequence `PredictOptions`."""
+        shared = {
+            "keyframes": options.keyframes,
+            "chunk": options.render_chunk,
+            "resolution": options.resolution,
+            "precision": options.precision,
+            "device": options.device,
+            "postprocess": options.postprocess,
+        }
+        return cls(**{**shared, **overrides})
 
 
 @dataclass
