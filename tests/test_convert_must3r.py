@@ -169,3 +169,16 @@ def test_cli_errors(tmp_path, capsys):
         main(["convert", "pi3", str(tmp_path / "junk.pth"), str(tmp_path / "o"), "--memory-mode", "kv"]) == 2
     )
     assert "--memory-mode applies to 'must3r' only" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("seed", [0, 2, 20, 195])  # UnpicklingError, IndexError, KeyError, UnicodeDecodeError
+def test_damaged_checkpoint_bytes_are_a_clear_error(tmp_path, seed):
+    import random
+    import warnings
+
+    checkpoint = tmp_path / "damaged.pth"
+    checkpoint.write_bytes(random.Random(seed).randbytes(2048))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # and no warning leaks out of the loader
+        with pytest.raises(UserError, match="damaged.pth"):
+            load_checkpoint(checkpoint)

@@ -170,12 +170,12 @@ def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, preci
     calls = []
     real = onednn_linear.use_onednn_linears
     spy = lambda module, prepack: calls.append(prepack) or real(module, prepack)  # noqa: E731
-    monkeypatch.setattr("pano3d.inference.predictor.use_onednn_linears", spy)
+    monkeypatch.setattr(onednn_linear, "use_onednn_linears", spy)
     fast = Predictor(model, options).predict(list(scene.images))
     assert calls == [precision == "bf16"]
     assert any(type(m) is onednn_linear.OneDNNLinear for m in model.modules())
     assert not any(onednn_linear._PREPACKED.get(m) for m in model.modules())  # freed after the call
-    monkeypatch.setattr("pano3d.inference.predictor.use_onednn_linears", lambda *a, **k: 0)
+    monkeypatch.setattr(onednn_linear, "use_onednn_linears", lambda *a, **k: 0)
     onednn_linear.restore_linears(model)
     plain = Predictor(model, options).predict(list(scene.images))
     if precision == "fp32":

@@ -139,3 +139,18 @@ def test_other_dtypes_fall_back():
     with torch.no_grad():
         assert torch.equal(packed(x), plain(x))
     assert not _used_packed_path(packed)
+
+
+@needs_onednn
+@pytest.mark.parametrize("dtype", [None, torch.bfloat16])
+def test_inference_context_prepacks_under_bf16_only_and_frees_on_exit(dtype):
+    torch.manual_seed(2)
+    model = nn.Sequential(nn.Linear(8, 8))
+    x = torch.randn(2, 8)
+    with pytest.raises(RuntimeError, match="boom"):
+        with onednn_linear.onednn_inference(model, torch.device("cpu"), dtype), torch.no_grad():
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype is not None):
+                model(x)
+            assert type(model[0]) is OneDNNLinear and _used_packed_path(model[0]) == (dtype is not None)
+            raise RuntimeError("boom")
+    assert not _used_packed_path(model[0])

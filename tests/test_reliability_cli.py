@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -147,7 +148,7 @@ def _(tmp, env):
 
 @case("predict-garbage-video")
 def _(tmp, env):
-    (tmp / "clip.mp4").write_bytes(os.urandom(4096))
+    (tmp / "clip.mp4").write_bytes(random.Random(0).randbytes(4096))
     return predict_argv(tmp / "clip.mp4", tmp / "out", env.model), tmp / "out", ("clip.mp4", "video")
 
 
@@ -598,7 +599,7 @@ def _(tmp, env):
 
 @case("convert-garbage-pth")
 def _(tmp, env):
-    (tmp / "x.pth").write_bytes(os.urandom(2048))
+    (tmp / "x.pth").write_bytes(random.Random(2).randbytes(2048))  # made the unpickler raise IndexError
     return ["convert", "must3r", tmp / "x.pth", tmp / "out"], tmp / "out", ("x.pth",)
 
 

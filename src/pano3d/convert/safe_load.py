@@ -16,6 +16,7 @@ import argparse
 import ast
 import pickle
 import re
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -39,14 +40,16 @@ def load_checkpoint(path: str | Path) -> Any:
     if not path.is_file():
         raise UserError(f"checkpoint not found: {path}")
     try:
-        with torch.serialization.safe_globals([argparse.Namespace]):
+        # a damaged file can look like a pickle of an unknown protocol: torch warns, then fails
+        with torch.serialization.safe_globals([argparse.Namespace]), warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
             return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         raise UserError(
             f"refusing to load {path}: the pickle contains objects other than tensors and plain data "
             f"({_first_line_of_refusal(exc)}); only unmodified official checkpoints can be converted"
         ) from None
-    except (RuntimeError, EOFError, ValueError, OSError, AttributeError, TypeError) as exc:
+    except Exception as exc:  # damaged bytes fail in arbitrary ways (IndexError, KeyError, ...)
         raise UserError(f"cannot read checkpoint {path}: {_first_line_of_refusal(exc)}") from None
 
 

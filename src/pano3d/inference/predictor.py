@@ -34,7 +34,7 @@ from pano3d.inference.postprocess import (
 )
 from pano3d.inference.prediction import Prediction
 from pano3d.inference.resize import all_to_all_target_size, online_target_size, prepare_frames
-from pano3d.layers.onednn_linear import clear_prepacked, use_onednn_linears
+from pano3d.layers.onednn_linear import onednn_inference
 
 Precision = Literal["auto", "fp32", "bf16"]
 
@@ -167,13 +167,8 @@ class Predictor:
         notes.append(f"precision {precision.name} on {self.device}")
         self._autocast = precision.autocast
         online = self.model.config.backbone == "online"
-        if self.device.type == "cpu":
-            use_onednn_linears(self.model, prepack=precision.dtype is torch.bfloat16)
-        try:
-            with torch.inference_mode():
-                outputs = self._run_online(tensor, notes) if online else self._run_all_to_all(tensor, notes)
-        finally:
-            clear_prepacked(self.model)  # the copies would add to the weights' memory between calls
+        with onednn_inference(self.model, self.device, precision.dtype), torch.inference_mode():
+            outputs = self._run_online(tensor, notes) if online else self._run_all_to_all(tensor, notes)
         prediction = build_prediction(
             outputs, resized, list(names), self.class_names, self.is_thing, self.options.postprocess, notes
         )

@@ -50,7 +50,7 @@ from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
 from pano3d.inference.postprocess import PostprocessConfig, segment_queries, with_model_min_confidence
 from pano3d.inference.resize import crop_resize, online_target_size
-from pano3d.layers.onednn_linear import clear_prepacked, use_onednn_linears
+from pano3d.layers.onednn_linear import onednn_inference
 from pano3d.utils.atomic import atomic_dir
 
 if TYPE_CHECKING:
@@ -217,104 +217,109 @@ def stream_predict(
     start = time.perf_counter()
     device = torch.device(options.device)
     model = model.eval().to(device)
-    if device.type == "cpu":
-        use_onednn_linears(model, prepack=True)  # every chunk reuses the reordered weights
     precision = resolve_precision(options.precision, device)
     config = replace(with_model_min_confidence(options.postprocess, model), device=options.device)
     class_names = list(model.class_names)
     is_thing = np.asarray(model.thing_classes, bool)
 
-    # ------------------------------------------------------------ keyframes
-    if keyframe_frames is not None:
-        key_items = [_named(item, i) for i, item in enumerate(keyframe_frames)]
-        keyframes = list(range(len(key_items)))
-    else:
-        if not (hasattr(frames, "__len__") and hasattr(frames, "__getitem__")):
-            raise UserError("frames is a plain iterator: pass keyframe_frames (the keyframe images)")
-        num = len(frames)
-        if num == 0:
-            raise UserError("no frames to predict on")
-        keyframes = options.keyframe_indices or linspace_indices(num, options.keyframes)
-        key_items = [_named(frames[i], i) for i in keyframes]
-    if not key_items:
-        raise UserError("no keyframes to predict on")
-    first = key_items[0][1]
-    resolution = options.resolution or model.default_resolution
-    size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size)
-    with torch.inference_mode(), precision.autocast():
-        key_tensor = _to_tensor([crop_resize(img, size)[0] for _, img in key_items], device)
-        memory, update = model.update(key_tensor)
-    queries = update.segmentation.queries
-    class_logits = update.segmentation.class_logits[0].float().cpu()
-    num_queries = class_logits.shape[0]
-    del key_tensor, update, key_items
+    with onednn_inference(model, device, precision.dtype):
+        # ------------------------------------------------------------ keyframes
+        if keyframe_frames is not None:
+            key_items = [_named(item, i) for i, item in enumerate(keyframe_frames)]
+            keyframes = list(range(len(key_items)))
+        else:
+            if not (hasattr(frames, "__len__") and hasattr(frames, "__getitem__")):
+                raise UserError("frames is a plain iterator: pass keyframe_frames (the keyframe images)")
+            num = len(frames)
+            if num == 0:
+                raise UserError("no frames to predict on")
+            keyframes = options.keyframe_indices or linspace_indices(num, options.keyframes)
+            key_items = [_named(frames[i], i) for i in keyframes]
+        if not key_items:
+            raise UserError("no keyframes to predict on")
+        first = key_items[0][1]
+        resolution = options.resolution or model.default_resolution
+        size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size)
+        with torch.inference_mode(), precision.autocast():
+            key_tensor = _to_tensor([crop_resize(img, size)[0] for _, img in key_items], device)
+            memory, update = model.update(key_tensor)
+        queries = update.segmentation.queries
+        class_logits = update.segmentation.class_logits[0].float().cpu()
+        num_queries = class_logits.shape[0]
+        del key_tensor, update, key_items
 
-    # ------------------------------------------------------------ stream
-    out_dir = Path(out_dir)
-    names: list[str] = []
-    used: set[str] = set()
-    instances: dict[int, dict] = {}
-    rss_trace: list[tuple[int, float]] = []
-    with atomic_dir(out_dir) as tmp:
-        frames_dir = tmp / "frames"
-        frames_dir.mkdir()
-        ply = PlyAppender(tmp / "points.ply") if options.write_ply else None
-        try:
-            batch: list[tuple[str, np.ndarray]] = []
-            done = 0
+        # ------------------------------------------------------------ stream
+        out_dir = Path(out_dir)
+        names: list[str] = []
+        used: set[str] = set()
+        instances: dict[int, dict] = {}
+        rss_trace: list[tuple[int, float]] = []
+        with atomic_dir(out_dir) as tmp:
+            frames_dir = tmp / "frames"
+            frames_dir.mkdir()
+            ply = PlyAppender(tmp / "points.ply") if options.write_ply else None
+            try:
+                batch: list[tuple[str, np.ndarray]] = []
+                done = 0
 
-            def flush(chunk: list[tuple[str, np.ndarray]], done: int) -> int:
-                """Render, post-process and write one chunk; returns the frames done so far."""
-                done += _process_chunk(
-                    model, chunk, memory, queries, class_logits, class_names, is_thing, config,
-                    precision, device, frames_dir, ply, instances, num_queries, options,
-                    cameras_from_geometry,
-                )  # fmt: skip
-                names.extend(n for n, _ in chunk)
-                rss_trace.append((done, current_rss_mb()))
-                if options.on_chunk:
-                    options.on_chunk(done, rss_trace[-1][1])
-                return done
+                def flush(chunk: list[tuple[str, np.ndarray]], done: int) -> int:
+                    """Render, post-process and write one chunk; returns the frames done so far."""
+                    done += _process_chunk(
+                        model, chunk, memory, queries, class_logits, class_names, is_thing, config,
+                        precision, device, frames_dir, ply, instances, num_queries, options,
+                        cameras_from_geometry,
+                    )  # fmt: skip
+                    names.extend(n for n, _ in chunk)
+                    rss_trace.append((done, current_rss_mb()))
+                    if options.on_chunk:
+                        options.on_chunk(done, rss_trace[-1][1])
+                    return done
 
-            for index, item in enumerate(frames):
-                name, image = _named(item, index)
-                if name in used:
-                    name = f"{name}_{index:06d}"
-                used.add(name)
-                batch.append((name, crop_resize(image, size)[0]))
-                if len(batch) == options.chunk:
+                for index, item in enumerate(frames):
+                    name, image = _named(item, index)
+                    if name in used:
+                        name = f"{name}_{index:06d}"
+                    used.add(name)
+                    batch.append((name, crop_resize(image, size)[0]))
+                    if len(batch) == options.chunk:
+                        done = flush(batch, done)
+                        batch = []
+                if batch:
                     done = flush(batch, done)
-                    batch = []
-            if batch:
-                done = flush(batch, done)
-        finally:
-            clear_prepacked(model)
-            if ply is not None:
-                ply.close()
-        if not names:
-            raise UserError("no frames to predict on")
-        seconds = time.perf_counter() - start
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        meta = {
-            "num_frames": len(names),
-            "frame_names": names,
-            "keyframes": keyframes,
-            "size": list(size),
-            "precision": precision.name,
-            "class_names": class_names,
-            "is_thing": is_thing.tolist(),
-            "instance_ids": "thing query k -> k + 1; stuff class c -> num_queries + 1 + c; 0 none",
-            "num_queries": num_queries,
-            "instances": [instances[k] for k in sorted(instances)],
-            "num_points": ply.count if ply is not None else None,
-            "seconds": seconds,
-            "peak_rss_mb": peak,
-            "rss_mb_after_chunk": rss_trace,
-        }
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
-    return StreamingSummary(
-        out_dir, len(names), keyframes, ply.count if ply is not None else 0, size, seconds, peak, rss_trace
-    )
+            finally:
+                if ply is not None:
+                    ply.close()
+            if not names:
+                raise UserError("no frames to predict on")
+            seconds = time.perf_counter() - start
+            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            meta = {
+                "num_frames": len(names),
+                "frame_names": names,
+                "keyframes": keyframes,
+                "size": list(size),
+                "precision": precision.name,
+                "class_names": class_names,
+                "is_thing": is_thing.tolist(),
+                "instance_ids": "thing query k -> k + 1; stuff class c -> num_queries + 1 + c; 0 none",
+                "num_queries": num_queries,
+                "instances": [instances[k] for k in sorted(instances)],
+                "num_points": ply.count if ply is not None else None,
+                "seconds": seconds,
+                "peak_rss_mb": peak,
+                "rss_mb_after_chunk": rss_trace,
+            }
+            (tmp / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+        return StreamingSummary(
+            out_dir,
+            len(names),
+            keyframes,
+            ply.count if ply is not None else 0,
+            size,
+            seconds,
+            peak,
+            rss_trace,
+        )
 
 
 def _process_chunk(

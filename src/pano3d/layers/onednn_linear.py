@@ -16,15 +16,17 @@ or storage), e.g. after an optimizer step or `load_state_dict`.
 
 Prepacking costs one extra copy of each weight per compute dtype (float32: +4 bytes per
 parameter, bf16: +2) for as long as the module lives or until `clear_prepacked`, and ~1-3 ns
-per weight element once; it pays off when the same model runs many times (streaming). Set
+per weight element once; measured, it pays off under bf16 only (`onednn_inference`). Set
 `PANO3D_ONEDNN_LINEAR=0` to turn all of this off.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import weakref
+from collections.abc import Iterator
 
 import torch
 import torch.nn.functional as F
@@ -139,6 +141,21 @@ def use_onednn_linears(module: nn.Module, prepack: bool = False) -> int:
                 _PREPACKED.pop(child, None)
             count += 1
     return count
+
+
+@contextlib.contextmanager
+def onednn_inference(
+    module: nn.Module, device: torch.device, compute_dtype: torch.dtype | None
+) -> Iterator[None]:
+    """For an inference run of `module` on `device`: oneDNN linears on CPU, weights prepacked under
+    bf16 (4-13 % faster there; speed-neutral in fp32, where it would only add a copy of the weights:
+    benchmarks/prepack_speed.py), the prepacked copies dropped when the run ends."""
+    if device.type == "cpu":
+        use_onednn_linears(module, prepack=compute_dtype is torch.bfloat16)
+    try:
+        yield
+    finally:
+        clear_prepacked(module)
 
 
 def clear_prepacked(module: nn.Module) -> None:
