@@ -1,5 +1,5 @@
 """Sample-dict transforms shared by all readers: resize + crop that keeps intrinsics consistent,
-and seeded colour jitter.
+scale jitter (zoom), horizontal flips of whole sequences, and seeded colour jitter.
 
 Pixel convention (OpenCV): pixel (u, v) has its centre at integer coordinates. Resizing a W-wide
 image to W' = sx * W maps a continuous coordinate u to (u + 0.5) * sx - 0.5, so
@@ -33,10 +33,16 @@ class ColorJitterConfig:
 
 @dataclass
 class TransformConfig:
-    size: tuple[int, int] | None = None  # output (width, height); None keeps the input size
+    """size: output (width, height), None keeps the input size; crop: where the output window sits;
+    zoom: (min, max) extra magnification drawn uniformly per sequence before cropping (1 = the
+    smallest resize that covers `size`); hflip: probability of mirroring the whole sequence."""
+
+    size: tuple[int, int] | None = None
     crop: Literal["center", "random"] = "center"
     jitter: ColorJitterConfig | None = field(default_factory=ColorJitterConfig)
     seed: int = 0
+    zoom: tuple[float, float] = (1.0, 1.0)
+    hflip: float = 0.0
 
 
 def _grayscale(images: torch.Tensor) -> torch.Tensor:
@@ -100,13 +106,39 @@ def resize_crop(sample: dict, resized: tuple[int, int], box: tuple[int, int, int
     return out
 
 
+def hflip_sample(sample: dict) -> dict:
+    """Mirror every frame left-right, consistently for the whole sequence.
+
+    The mirrored scene is the original seen through x -> -x in every camera and in the world:
+    cx' = W - 1 - cx, the skew changes sign, and camera-to-world poses become M @ T @ M with
+    M = diag(-1, 1, 1, 1), so depth-lifted points of all frames still agree in the world frame.
+    """
+    out = dict(sample)
+    out["images"] = sample["images"].flip(-1)
+    for key in ("depth", "semantic", "instance"):
+        out[key] = sample[key].flip(-1)
+    width = sample["images"].shape[-1]
+    k = sample["intrinsics"].clone()
+    k[:, 0, 2] = (width - 1) - k[:, 0, 2]
+    k[:, 0, 1] = -k[:, 0, 1]
+    out["intrinsics"] = k
+    mirror = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0], dtype=sample["camera_poses"].dtype))
+    out["camera_poses"] = mirror @ sample["camera_poses"] @ mirror
+    return out
+
+
 def fit_box(
-    in_size: tuple[int, int], out_size: tuple[int, int], mode: str, rng: np.random.Generator
+    in_size: tuple[int, int],
+    out_size: tuple[int, int],
+    mode: str,
+    rng: np.random.Generator,
+    zoom: float = 1.0,
 ) -> tuple[tuple[int, int], tuple[int, int, int, int]]:
-    """Resize so that the image covers `out_size` (keeping aspect ratio), then a centre / random crop box."""
+    """Resize so that the image covers `out_size` (keeping aspect ratio) magnified by `zoom`, then a
+    centre / random crop box."""
     w, h = in_size
     out_w, out_h = out_size
-    scale = max(out_w / w, out_h / h)
+    scale = max(out_w / w, out_h / h) * zoom
     new_w, new_h = max(out_w, round(w * scale)), max(out_h, round(h * scale))
     if mode == "random":
         x0, y0 = int(rng.integers(0, new_w - out_w + 1)), int(rng.integers(0, new_h - out_h + 1))
@@ -120,9 +152,12 @@ def apply_transforms(sample: dict, cfg: TransformConfig, epoch: int, index: int)
     rng = sampler_rng(cfg.seed, epoch, index, stream=1)
     if cfg.size is not None:
         _, _, h, w = sample["images"].shape
-        resized, box = fit_box((w, h), cfg.size, cfg.crop, rng)
+        zoom = float(rng.uniform(*cfg.zoom)) if cfg.zoom[1] > cfg.zoom[0] else float(cfg.zoom[0])
+        resized, box = fit_box((w, h), cfg.size, cfg.crop, rng, zoom)
         if resized != (w, h) or box != (0, 0, w, h):
             sample = resize_crop(sample, resized, box)
+    if cfg.hflip > 0 and float(rng.uniform()) < cfg.hflip:
+        sample = hflip_sample(sample)
     if cfg.jitter is not None:
         sample = dict(sample)
         sample["images"] = color_jitter(sample["images"], cfg.jitter, rng)

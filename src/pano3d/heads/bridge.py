@@ -35,9 +35,17 @@ class PixelShuffleUpscaler(nn.Module):
         dims = [in_dim] + [out_dim] * num_stages
         self.stages = nn.ModuleList(Mlp(dims[i], dims[i], 4 * dims[i + 1]) for i in range(num_stages))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for stage in self.stages:
+    def stage_sizes(self, h: int, w: int) -> list[tuple[int, int]]:
+        """Grids (2h, 2w), (4h, 4w), ... that the stages output for an h x w patch grid."""
+        return [(h * 2 ** (i + 1), w * 2 ** (i + 1)) for i in range(len(self.stages))]
+
+    def forward(self, x: torch.Tensor, skips: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """skips: optional maps (B, N, 2^(i+1) h, 2^(i+1) w, out_dim) added after stage i
+        (`PixelStem`); None keeps the paper's upscaler."""
+        for i, stage in enumerate(self.stages):
             x = pixel_shuffle_channels_last(stage(x), 2)
+            if skips is not None:
+                x = x + skips[i].to(x.dtype)
         return x
 
 
@@ -70,7 +78,7 @@ class FeatureBridge(nn.Module):
         self.upscaler = PixelShuffleUpscaler(hidden_dim, mask_dim)
 
     def forward(
-        self, enc_features: torch.Tensor, dec_features: torch.Tensor
+        self, enc_features: torch.Tensor, dec_features: torch.Tensor, skips: list[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         if enc_features.shape[:-1] != dec_features.shape[:-1]:
             raise ValueError(
@@ -83,4 +91,4 @@ class FeatureBridge(nn.Module):
         if "F" in self.feature_mode:
             parts.append(scale_gradient(dec_features, self.grad_scale))
         tokens = self.mlp(torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0])
-        return tokens, self.upscaler(tokens)
+        return tokens, self.upscaler(tokens, skips)

@@ -27,6 +27,11 @@ class HeadConfig:
     text_template: prompt template the names were embedded with ("{}" = the bare name).
     logit_scale_init: initial log temperature of the text head; log(1 / 0.07) as in CLIP.
     frame_embedding: add a learned per-frame embedding to the tokens (off: frames are a set).
+    stem_channels: width of the optional convolutional stem whose stride-8 / stride-4 maps are
+                   added to the upscaler stages (`heads.pixel_stem`; 0 = off, the paper's head).
+    dense_aux:     add per-pixel class / instance-embedding read-outs of the mask features
+                   (`heads.dense_aux`), used by the dense auxiliary losses (off in the paper).
+    dense_embed_dim: width of the per-pixel instance embedding of `dense_aux`.
     """
 
     bridge_hidden_dim: int = 1024
@@ -48,6 +53,9 @@ class HeadConfig:
     logit_scale_init: float = math.log(1 / 0.07)
     frame_embedding: bool = False
     max_frames: int = 256
+    stem_channels: int = 0
+    dense_aux: bool = False
+    dense_embed_dim: int = 16
 
     def validate(self) -> None:
         positive = ["bridge_hidden_dim", "hidden_dim", "mask_dim", "num_heads", "ffn_dim", "num_queries"]
@@ -55,6 +63,12 @@ class HeadConfig:
         for key in positive:
             if getattr(self, key) < 1:
                 raise UserError(f"head config: {key} must be >= 1, got {getattr(self, key)}")
+        if self.stem_channels < 0:
+            raise UserError(f"head config: stem_channels must be >= 0 (0 = off), got {self.stem_channels}")
+        if self.dense_embed_dim < 1:
+            raise UserError(f"head config: dense_embed_dim must be >= 1, got {self.dense_embed_dim}")
+        if self.dense_aux and self.class_head != "text":
+            raise UserError("head config: dense_aux needs the text class head (it reads the class matrix C)")
         if self.num_layers < 0:
             raise UserError(f"head config: num_layers must be >= 0, got {self.num_layers}")
         if self.hidden_dim % self.num_heads:

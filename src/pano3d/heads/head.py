@@ -8,11 +8,17 @@ from torch import nn
 from pano3d.heads.bridge import FeatureBridge
 from pano3d.heads.class_head import DenseClassHead, TextClassHead
 from pano3d.heads.config import HeadConfig
+from pano3d.heads.dense_aux import DenseAuxHead
 from pano3d.heads.mask_decoder import MaskDecoder, SegmentationOutput
+from pano3d.heads.pixel_stem import PixelStem
 
 
 class Pano3DHead(nn.Module):
-    """E (B, N, h, w, enc_dim), F (B, N, h, w, dec_dim) [, queries (B, K, D)] -> SegmentationOutput."""
+    """E (B, N, h, w, enc_dim), F (B, N, h, w, dec_dim) [, queries (B, K, D)] -> SegmentationOutput.
+
+    With the optional stem (`config.stem_channels`) the head also reads the images (B, N, 3, H, W);
+    with `config.dense_aux` it adds per-pixel read-outs of the mask features in training mode.
+    """
 
     def __init__(self, config: HeadConfig, enc_dim: int, dec_dim: int) -> None:
         super().__init__()
@@ -43,6 +49,29 @@ class Pano3DHead(nn.Module):
             config.frame_embedding,
             config.max_frames,
         )
+        self.stem = PixelStem(config.stem_channels, config.mask_dim) if config.stem_channels else None
+        self.dense_aux = None
+        if config.dense_aux:
+            self.dense_aux = DenseAuxHead(config.mask_dim, config.text_dim, config.dense_embed_dim)
+
+    def features(
+        self, enc_features: torch.Tensor, dec_features: torch.Tensor, images: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> bridge tokens G (B, N, h, w, D) and mask features M (B, N, 4h, 4w, mask_dim)."""
+        skips = None
+        if self.stem is not None:
+            if images is None:
+                raise ValueError("this head has a pixel stem: pass the images (B, N, 3, H, W)")
+            h, w = enc_features.shape[2:4]
+            skips = self.stem(images, self.bridge.upscaler.stage_sizes(h, w))
+        return self.bridge(enc_features, dec_features, skips)
+
+    def dense_outputs(self, mask_features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """M (B, N, h4, w4, mask_dim) -> per-pixel class logits (B, N, h4, w4, C), instance
+        embeddings (B, N, h4, w4, dense_embed_dim). Needs `config.dense_aux`."""
+        if self.dense_aux is None:
+            raise ValueError("this head has no dense read-outs (head config dense_aux is off)")
+        return self.dense_aux(mask_features, self.decoder.class_head.class_embeddings)
 
     def forward(
         self,
@@ -50,6 +79,10 @@ class Pano3DHead(nn.Module):
         dec_features: torch.Tensor,
         queries: torch.Tensor | None = None,
         keep_aux: bool | None = None,
+        images: torch.Tensor | None = None,
     ) -> SegmentationOutput:
-        tokens, mask_features = self.bridge(enc_features, dec_features)
-        return self.decoder(tokens, mask_features, queries, keep_aux)
+        tokens, mask_features = self.features(enc_features, dec_features, images)
+        out = self.decoder(tokens, mask_features, queries, keep_aux)
+        if self.dense_aux is not None and self.training:
+            out.dense_class_logits, out.dense_embeddings = self.dense_outputs(mask_features)
+        return out

@@ -15,6 +15,7 @@ from pano3d.losses.config import (
     SetCriterionConfig,
     TwoPhaseConfig,
 )
+from pano3d.losses.dense_aux import DenseAuxLossConfig, dense_aux_losses
 from pano3d.losses.geometry_all_to_all import all_to_all_geometry_loss, all_to_all_geometry_loss_from_batch
 from pano3d.losses.geometry_online import online_geometry_loss, online_geometry_loss_from_batch
 from pano3d.losses.matcher import HungarianMatcher
@@ -32,6 +33,8 @@ from pano3d.losses.two_phase import (
 
 __all__ = [
     "AllToAllGeometryConfig",
+    "DenseAuxLossConfig",
+    "dense_aux_losses",
     "HungarianMatcher",
     "LossConfig",
     "OnlineGeometryConfig",

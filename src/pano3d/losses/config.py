@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pano3d.errors import UserError
+from pano3d.losses.dense_aux import DenseAuxLossConfig
 
 
 @dataclass
@@ -118,8 +119,11 @@ class LossConfig:
     # the paper's Sec. 4.1 weighs geometry x10 relative to segmentation (its Eq. 3 writes the
     # balancing factor on L_sem; we put it on L_geo, which is what Sec. 4.1 and Tab. 5 describe)
     lambda_geo: float = 10.0
+    # dense auxiliary losses on the mask features (not in the paper; need HeadConfig.dense_aux)
+    dense_aux: DenseAuxLossConfig = field(default_factory=DenseAuxLossConfig)
 
     def validate(self) -> None:
+        self.dense_aux.validate()
         if self.lambda_geo < 0:
             raise UserError(f"config key 'lambda_geo': must be >= 0, got {self.lambda_geo}")
         self.set_criterion.validate()

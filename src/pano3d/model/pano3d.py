@@ -103,13 +103,18 @@ class Pano3D(nn.Module):
 
     # ----------------------------------------------------------------- forward passes
     def segment(
-        self, geometry: GeometryOutput, queries: torch.Tensor | None = None, keep_aux: bool | None = None
+        self,
+        geometry: GeometryOutput,
+        queries: torch.Tensor | None = None,
+        keep_aux: bool | None = None,
+        images: torch.Tensor | None = None,
     ) -> SegmentationOutput:
         """Run the head on a backbone output, starting from `queries` (B, K, D) or the learned ones.
 
         keep_aux: keep the deep-supervision predictions (default: in training mode only).
+        images: the frames (B, N, 3, H, W) of `geometry`; needed by a head with a pixel stem.
         """
-        return self.head(geometry.enc_features, geometry.dec_features, queries, keep_aux)
+        return self.head(geometry.enc_features, geometry.dec_features, queries, keep_aux, images)
 
     def forward_all(self, images: torch.Tensor) -> Pano3DOutput:
         """All-to-all backbone: images (B, N, 3, H, W) -> Pano3DOutput for all N frames jointly."""
@@ -119,7 +124,7 @@ class Pano3D(nn.Module):
             )
         _check_images(images)
         geometry = self.backbone(images)
-        return Pano3DOutput(geometry, self.segment(geometry))
+        return Pano3DOutput(geometry, self.segment(geometry, images=images))
 
     def update(
         self,
@@ -141,7 +146,8 @@ class Pano3D(nn.Module):
         _check_images(images)
         encoded = self.backbone.encode(images)
         memory, geometry = self.backbone.update(encoded, memory, **_camera_flag(compute_cameras))
-        return memory, Pano3DOutput(geometry, self.segment(geometry, self._carried(queries, detach_queries)))
+        segmentation = self.segment(geometry, self._carried(queries, detach_queries), images=images)
+        return memory, Pano3DOutput(geometry, segmentation)
 
     def render(
         self,
@@ -158,7 +164,8 @@ class Pano3D(nn.Module):
         if queries is None:
             raise ValueError("render needs the query state from update(...).segmentation.queries")
         geometry = self.backbone.render(self.backbone.encode(images), memory, **_camera_flag(compute_cameras))
-        return Pano3DOutput(geometry, self.segment(geometry, self._carried(queries, detach_queries)))
+        segmentation = self.segment(geometry, self._carried(queries, detach_queries), images=images)
+        return Pano3DOutput(geometry, segmentation)
 
     def forward(self, images: torch.Tensor) -> Pano3DOutput:
         """All-to-all: `forward_all`. Online: one update pass over all frames from an empty memory."""

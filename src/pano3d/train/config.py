@@ -31,6 +31,9 @@ class OptimConfig:
     betas: tuple[float, float] = (0.9, 0.95)
     eps: float = 1e-8
     grad_clip: float = 1.0  # max total gradient norm; 0 disables clipping
+    # clip each named group's gradient norm on its own (so one group's large gradient does not
+    # shrink every other group's step); False = one norm over all parameters
+    clip_per_group: bool = False
     groups: dict[str, GroupConfig] = field(default_factory=dict)
     # parameters named like these (any dotted component) get no weight decay, like biases / norms
     no_decay_names: list[str] = field(
@@ -52,11 +55,14 @@ class OptimConfig:
 
 @dataclass
 class ScheduleConfig:
-    """Linear warm-up, then the LR is multiplied by `decay_factor` at each fraction in `decay_at`."""
+    """Linear warm-up, then (kind "step") the LR is multiplied by `decay_factor` at each fraction in
+    `decay_at`, or (kind "cosine") it follows a half cosine down to `min_factor` at the last step."""
 
     warmup_steps: int = 3000
     decay_at: list[float] = field(default_factory=lambda: [0.3, 0.5, 0.7, 0.9, 0.95])
     decay_factor: float = 0.5
+    kind: Literal["step", "cosine"] = "step"
+    min_factor: float = 0.01
 
     def validate(self) -> None:
         if self.warmup_steps < 0:
@@ -65,6 +71,10 @@ class ScheduleConfig:
             raise UserError(
                 f"config key 'schedule.decay_at': needs increasing fractions in (0, 1], got {self.decay_at}"
             )
+        if self.kind not in ("step", "cosine"):
+            raise UserError(f"config key 'schedule.kind': step or cosine, got {self.kind!r}")
+        if not 0.0 <= self.min_factor <= 1.0:
+            raise UserError(f"config key 'schedule.min_factor': must be in [0, 1], got {self.min_factor}")
         if not 0.0 < self.decay_factor <= 1.0:
             raise UserError(f"config key 'schedule.decay_factor': must be in (0, 1], got {self.decay_factor}")
 

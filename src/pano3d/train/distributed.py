@@ -131,8 +131,9 @@ class ShardedBatchSampler:
         return torch.randperm(self.num_samples, generator=generator).tolist()
 
     def __iter__(self) -> Iterator[list[int]]:
-        order = self.epoch_order(self.epoch)
+        # unshuffled: a lazy range, so virtual datasets with billions of items cost no memory
+        order = self.epoch_order(self.epoch) if self.shuffle else range(self.num_samples)
         global_batch = self.batch_size * self.world_size
         for batch_index in range(self.start_batch, len(self)):
             start = batch_index * global_batch + self.rank * self.batch_size
-            yield order[start : start + self.batch_size]
+            yield list(order[start : start + self.batch_size])

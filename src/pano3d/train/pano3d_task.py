@@ -1,6 +1,9 @@
 """The Pano3D training task: model + losses + sequences of labelled frames (paper Sec. 3.3-3.4, A).
 
 Stages (`stage`):
+- `dense`: one update pass over short sequences, geometry loss plus the dense auxiliary losses on
+  the mask features (needs `head.dense_aux`; the mask decoder is not run): pretraining of the
+  encoder, decoder, bridge and stem of a model that has no pretrained backbone (not in the paper);
 - `geometry`: geometry loss only, segmentation head frozen and not run (our stand-in for the
   pretrained reconstruction model the paper starts from);
 - `joint`: L_total = lambda_geo * L_geo + L_sem (the paper's Pano3D, "G + S");
@@ -29,6 +32,7 @@ from pano3d.config import from_dict, to_dict
 from pano3d.data.dataset import SequenceDataset, collate
 from pano3d.data.real import RealDataConfig
 from pano3d.data.sampler import SequenceSamplerConfig
+from pano3d.data.synth.pool import PoolDataset, SynthPoolConfig
 from pano3d.data.transforms import TransformConfig
 from pano3d.errors import UserError
 from pano3d.losses import (
@@ -38,7 +42,9 @@ from pano3d.losses import (
     build_batch_targets,
     combine_phase_geometry,
     combine_phase_predictions,
+    dense_aux_losses,
     online_geometry_loss,
+    online_geometry_loss_from_batch,
     plan_two_phase,
     total_loss,
     two_phase_geometry_batch,
@@ -50,7 +56,7 @@ from pano3d.train.optim import ParamGroupSpec, group_by_prefix
 from pano3d.train.task import Split, StepOutput
 
 logger = logging.getLogger(__name__)
-Stage = Literal["geometry", "joint", "semantic"]
+Stage = Literal["dense", "geometry", "joint", "semantic"]
 # dataset -> the class set its reader maps labels to
 _REAL_CLASS_SETS = {
     "scannet": lambda cfg: cfg.scannet.classes,
@@ -92,6 +98,7 @@ class Pano3DTaskConfig:
     )
     real_data: RealDataConfig | None = None  # train on ScanNet / ScanNet200 / ScanNet++ / HyperSim instead
     real_val_data: RealDataConfig | None = None
+    pool: SynthPoolConfig | None = None  # train on a rolling procedural pool instead of train_data
     sampler: SequenceSamplerConfig = field(default_factory=SequenceSamplerConfig)
     transform: TransformConfig = field(default_factory=TransformConfig)
     sequences_per_scene: int = 4
@@ -124,6 +131,8 @@ class TwoPhaseModel(nn.Module):
     def forward(self, images: torch.Tensor, update_views: torch.Tensor | None = None):
         """images (B, N, 3, H, W) in [0, 1] -> (update output, render output) or (output, None)."""
         model = self.model
+        if self.stage == "dense":
+            return self._dense_forward(images)
         if model.config.backbone == "all_to_all":
             if self.stage == "geometry":
                 return model.backbone(images), None
@@ -136,6 +145,17 @@ class TwoPhaseModel(nn.Module):
         memory, update = model.update(update_images)
         render = model.render(images, memory, update.segmentation.queries, detach_queries=True)
         return update, render
+
+
+    def _dense_forward(self, images: torch.Tensor):
+        """-> (GeometryOutput of all frames, (dense class logits, dense embeddings))."""
+        model = self.model
+        if model.config.backbone == "online":
+            geometry = model.backbone.update(model.backbone.encode(images))[1]
+        else:
+            geometry = model.backbone(images)
+        _, mask_features = model.head.features(geometry.enc_features, geometry.dec_features, images)
+        return geometry, model.head.dense_outputs(mask_features)
 
 
 def _layers(segmentation) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -179,6 +199,10 @@ class Pano3DTask:
             decoder=not cfg.freeze_decoder,
             head=self.config.stage != "geometry",
         )
+        if self.config.stage == "dense":
+            if model.head.dense_aux is None:
+                raise UserError("task stage 'dense' needs model_overrides.head.dense_aux: true")
+            model.head.decoder.requires_grad_(False)  # not run in this stage
         return TwoPhaseModel(model, self.config.stage)
 
     def _initial_model(self, cfg: Pano3DConfig) -> Pano3D:
@@ -221,7 +245,8 @@ class Pano3DTask:
         return group_by_prefix(
             model,
             {
-                "bridge": ["model.head.bridge."],
+                "encoder": ["model.backbone.encoder."],
+                "bridge": ["model.head.bridge.", "model.head.stem.", "model.head.dense_aux."],
                 "segmentation": ["model.head.decoder."],
                 "geometry_decoder": [
                     "model.backbone.decoder.",
@@ -261,6 +286,8 @@ class Pano3DTask:
             return build_real_dataset(real)
         if split == "val" and self.config.real_data is not None:
             raise UserError("task.options.real_val_data is needed to evaluate a run on real data")
+        if split == "train" and self.config.pool is not None:
+            return PoolDataset(self.config.pool, self.config.sampler, self.config.transform)
         data = self.config.train_data if split == "train" else self.config.val_data
         root = self._ensure_scenes(data)
         return SequenceDataset.from_folder(
@@ -286,6 +313,18 @@ class Pano3DTask:
         stage = self.config.stage
         metrics: dict[str, float] = {}
         named: dict[str, torch.Tensor] = {}
+        if stage == "dense":
+            geometry, (dense_logits, dense_embeddings) = model(batch["images"])
+            if inner.config.backbone == "online":
+                geo = online_geometry_loss_from_batch(geometry, batch, losses_cfg.online)
+            else:
+                geo = all_to_all_geometry_loss_from_batch(geometry, batch, losses_cfg.all_to_all)
+            named["geometry"] = losses_cfg.lambda_geo * geo["loss_geo"]
+            dense = dense_aux_losses(
+                dense_logits, dense_embeddings, batch["semantic"], batch["instance"], losses_cfg.dense_aux
+            )
+            named["dense_class"], named["dense_embed"] = dense["loss_dense_class"], dense["loss_dense_embed"]
+            return StepOutput(sum(named.values()), _loss_metrics(named), named)
         if inner.config.backbone == "online":
             plan = plan_two_phase(batch, losses_cfg.two_phase, generator)
             update, render = model(batch["images"], plan.update_views)
@@ -310,6 +349,7 @@ class Pano3DTask:
                 targets = two_phase_targets(batch, plan)
                 sem = self.criterion(inner.config.head.num_classes)(layers, targets, generator)
                 named["semantic"] = sem.total
+                self._add_dense_losses(named, render.segmentation, batch)
             metrics["render_views_masked"] = float((~plan.view_valid).float().mean())
         else:
             output, _ = model(batch["images"])
@@ -322,15 +362,28 @@ class Pano3DTask:
                     _layers(output.segmentation), build_batch_targets(batch), generator
                 )
                 named["semantic"] = sem.total
+                self._add_dense_losses(named, output.segmentation, batch)
         if "geometry" in named and "semantic" in named:
             loss = total_loss(
                 named["geometry"] / losses_cfg.lambda_geo, named["semantic"], losses_cfg.lambda_geo
             )
+            loss = loss + sum(v for k, v in named.items() if k.startswith("dense_"))
         else:
             loss = sum(named.values())
-        for key, value in named.items():
-            metrics[f"loss_{key}"] = float(value.detach())
-        return StepOutput(loss, metrics, named)
+        return StepOutput(loss, {**metrics, **_loss_metrics(named)}, named)
+
+    def _add_dense_losses(self, named: dict[str, torch.Tensor], segmentation, batch: dict) -> None:
+        """Dense auxiliary losses of a head with `dense_aux` (all frames of `batch`)."""
+        if segmentation.dense_class_logits is None:
+            return
+        cfg = self.config.losses.dense_aux
+        if cfg.class_weight == 0 and cfg.embed_weight == 0:
+            return
+        dense = dense_aux_losses(
+            segmentation.dense_class_logits, segmentation.dense_embeddings,
+            batch["semantic"], batch["instance"], cfg,
+        )  # fmt: skip
+        named["dense_class"], named["dense_embed"] = dense["loss_dense_class"], dense["loss_dense_embed"]
 
     # ------------------------------------------------------------------ eval / export
     def evaluate(self, model: nn.Module, device: torch.device) -> dict[str, float]:
@@ -357,6 +410,10 @@ class Pano3DTask:
         if folder.suffix == ".safetensors":
             folder = folder.with_suffix("")
         return inner.save_pretrained(folder)
+
+
+def _loss_metrics(named: dict[str, torch.Tensor]) -> dict[str, float]:
+    return {f"loss_{key}": float(value.detach()) for key, value in named.items()}
 
 
 def _to_device(value: Any, device: torch.device) -> Any:

@@ -70,6 +70,19 @@ def move_to_device(value: Any, device: torch.device) -> Any:
     return value
 
 
+def clip_gradients(optimizer, trainable: list, max_norm: float, per_group: bool) -> float:
+    """Clip to `max_norm` (0 = no clipping), over all parameters or per named group (a group and its
+    `.no_decay` twin count as one). Returns the total norm before clipping."""
+    limit = max_norm if max_norm > 0 else float("inf")
+    if not per_group:
+        return float(torch.nn.utils.clip_grad_norm_(trainable, limit))
+    named: dict[str, list] = {}
+    for group in optimizer.param_groups:
+        named.setdefault(group["name"].removesuffix(".no_decay"), []).extend(group["params"])
+    norms = [torch.nn.utils.clip_grad_norm_(params, limit) for params in named.values()]
+    return float(torch.stack(norms).norm()) if norms else 0.0
+
+
 def ignore_stop_signals(worker_id: int) -> None:
     """DataLoader workers leave SIGTERM / SIGINT to the main process, which stops gracefully."""
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -251,8 +264,8 @@ class Trainer:
             out = self.task.training_step(model, batch, step)
         norms = per_loss_grad_norms(out.losses, norm_params) if norm_params is not None and out.losses else {}
         out.loss.backward()
-        max_norm = self.cfg.optim.grad_clip if self.cfg.optim.grad_clip > 0 else float("inf")
-        grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable, max_norm))
+        optim_cfg = self.cfg.optim
+        grad_norm = clip_gradients(optimizer, trainable, optim_cfg.grad_clip, optim_cfg.clip_per_group)
         loss_value = float(out.loss.detach())
         # grads are all-reduced, so every rank agrees on the norm; the loss is checked alone only
         # in a single process (ranks could disagree on it)
