@@ -1,13 +1,13 @@
-# Default-model recipe v2, phase A: dense pretraining of a from-scratch small online model.
+# Default-model recipe v2, phase A: dense pretraining of the encoder of a from-scratch small model.
 #   pano3d train configs/synth_v2/phase_a_dense.yaml            (--resume continues exactly)
-# Short sequences (2 views, one update pass) from a rolling procedural pool that grows with the
-# step (thousands of scenes, rendered on the DataLoader worker's core), random zoom / crop / flip /
-# per-frame colour jitter; geometry loss (MUSt3R) + per-pixel class CE against the text matrix +
-# discriminative instance-embedding loss on the stride-4 mask features. Everything but the mask
-# decoder trains, from scratch. Not in the paper (it starts from a pretrained MUSt3R); see
+# Frames from a rolling procedural pool that grows with the step (thousands of scenes, rendered
+# on the DataLoader worker's core), random zoom / crop / flip / per-frame colour jitter. Encoder
+# only (the geometry decoder is not run; F_i = 0): encoder -> bridge + pixel stem -> stride-4 mask
+# features -> per-pixel class CE against the text matrix, discriminative instance embedding and
+# scale-invariant log depth. Not in the paper (it starts from a pretrained MUSt3R); see
 # docs/results.md for why and for the gates.
 run_dir: runs/synth_v2_phase_a
-steps: 2500
+steps: 3000
 seed: 0
 device: auto
 precision: fp32          # measured on each CPU kind before choosing (docs/performance.md)
@@ -17,13 +17,13 @@ task:
   name: pano3d
   options:
     stage: dense
+    dense_encoder_only: true
     model: small
     model_overrides:
       freeze_encoder: false
       head: {stem_channels: 32, dense_aux: true}
     losses:
-      lambda_geo: 1.0
-      dense_aux: {class_weight: 1.0, embed_weight: 1.0}
+      dense_aux: {class_weight: 1.0, embed_weight: 1.0, depth_weight: 1.0}
     pool:
       root: data/synth_pool_v2
       seed: 10000019

@@ -66,9 +66,9 @@ class Pano3DHead(nn.Module):
             skips = self.stem(images, self.bridge.upscaler.stage_sizes(h, w))
         return self.bridge(enc_features, dec_features, skips)
 
-    def dense_outputs(self, mask_features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def dense_outputs(self, mask_features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """M (B, N, h4, w4, mask_dim) -> per-pixel class logits (B, N, h4, w4, C), instance
-        embeddings (B, N, h4, w4, dense_embed_dim). Needs `config.dense_aux`."""
+        embeddings (B, N, h4, w4, dense_embed_dim), log depth (B, N, h4, w4). Needs `config.dense_aux`."""
         if self.dense_aux is None:
             raise ValueError("this head has no dense read-outs (head config dense_aux is off)")
         return self.dense_aux(mask_features, self.decoder.class_head.class_embeddings)
@@ -84,5 +84,6 @@ class Pano3DHead(nn.Module):
         tokens, mask_features = self.features(enc_features, dec_features, images)
         out = self.decoder(tokens, mask_features, queries, keep_aux)
         if self.dense_aux is not None and self.training:
-            out.dense_class_logits, out.dense_embeddings = self.dense_outputs(mask_features)
+            dense = self.dense_outputs(mask_features)
+            out.dense_class_logits, out.dense_embeddings, out.dense_log_depth = dense
         return out

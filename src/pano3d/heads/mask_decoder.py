@@ -35,8 +35,9 @@ class SegmentationOutput:
                       asked for, see `MaskDecoder.forward`).
     queries:          (B, K, D) final query state (what the online model carries between phases).
     query_embeddings: (B, K, D_text) queries projected into the text space (None for a dense head).
-    dense_class_logits / dense_embeddings: (B, N, h4, w4, C) / (B, N, h4, w4, E) per-pixel read-outs
-                      of the mask features (training mode with `HeadConfig.dense_aux` only).
+    dense_class_logits / dense_embeddings / dense_log_depth: (B, N, h4, w4, C) / (B, N, h4, w4, E) /
+                      (B, N, h4, w4) per-pixel read-outs of the mask features (training mode with
+                      `HeadConfig.dense_aux` only).
     """
 
     class_logits: torch.Tensor
@@ -46,6 +47,7 @@ class SegmentationOutput:
     query_embeddings: torch.Tensor | None = None
     dense_class_logits: torch.Tensor | None = None
     dense_embeddings: torch.Tensor | None = None
+    dense_log_depth: torch.Tensor | None = None
 
 
 def xavier_init_matrices(module: nn.Module) -> None:

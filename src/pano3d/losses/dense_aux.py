@@ -5,6 +5,8 @@ classes and instances before (and while) the Hungarian set loss trains the queri
 
 - `dense_class_loss`: cross-entropy of the per-pixel class logits, bilinearly upsampled to the
   label resolution, against the semantic labels (-1 ignored);
+- `scale_invariant_depth_loss` (Eigen et al., 2014, lambda = 0.85): of the per-pixel log depth,
+  upsampled to the depth map, per image;
 - `discriminative_loss` (De Brabandere et al., 2017): per image, pull the embeddings of a panoptic
   segment (a thing instance, or all pixels of one stuff class) to within `delta_var` of their mean,
   push the means of different segments at least `2 * delta_dist` apart, and keep means small.
@@ -29,12 +31,15 @@ class DenseAuxLossConfig:
 
     class_weight: float = 1.0
     embed_weight: float = 1.0
+    depth_weight: float = 0.0
+    depth_lambda: float = 0.85
     delta_var: float = 0.5
     delta_dist: float = 1.5
     regularization: float = 0.001
 
     def validate(self) -> None:
-        for key in ("class_weight", "embed_weight", "delta_var", "delta_dist", "regularization"):
+        keys = ("class_weight", "embed_weight", "depth_weight", "depth_lambda", "delta_var", "delta_dist")
+        for key in (*keys, "regularization"):
             if getattr(self, key) < 0:
                 raise UserError(f"config key 'dense_aux.{key}' must be >= 0, got {getattr(self, key)}")
 
@@ -50,6 +55,32 @@ def dense_class_loss(class_logits: torch.Tensor, semantic: torch.Tensor) -> torc
     if not bool((target >= 0).any()):
         return logits.sum() * 0
     return F.cross_entropy(logits, target, ignore_index=-1)
+
+
+def scale_invariant_depth_loss(
+    log_depth: torch.Tensor, depth: torch.Tensor, lam: float = 0.85
+) -> torch.Tensor:
+    """log_depth (B, N, h4, w4), depth (B, N, H, W) metres (0 / non-finite = invalid) -> scalar.
+
+    Per image: sqrt(mean(g^2) - lam * mean(g)^2) with g = log_depth - log(depth) over valid pixels
+    (lam = 1 is fully scale-invariant), averaged over images with a valid pixel.
+    """
+    B, N, h4, w4 = log_depth.shape
+    H, W = depth.shape[-2:]
+    pred = log_depth.float().reshape(B * N, 1, h4, w4)
+    if (h4, w4) != (H, W):
+        pred = F.interpolate(pred, size=(H, W), mode="bilinear", align_corners=False)
+    pred = pred.reshape(B * N, H * W)
+    gt = depth.float().reshape(B * N, H * W)
+    valid = torch.isfinite(gt) & (gt > 0)
+    count = valid.sum(dim=1)
+    keep = count > 0
+    if not bool(keep.any()):
+        return pred.sum() * 0
+    diff = torch.where(valid, pred - torch.log(torch.where(valid, gt, torch.ones_like(gt))), 0.0)
+    mean = diff.sum(dim=1)[keep] / count[keep]
+    mean_sq = (diff**2).sum(dim=1)[keep] / count[keep]
+    return torch.sqrt((mean_sq - lam * mean**2).clamp(min=1e-8)).mean()
 
 
 def nearest_labels(labels: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -110,17 +141,23 @@ def discriminative_loss(
 
 
 def dense_aux_losses(
-    class_logits: torch.Tensor,
-    embeddings: torch.Tensor,
-    semantic: torch.Tensor,
-    instance: torch.Tensor,
+    outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    batch: dict,
     config: DenseAuxLossConfig | None = None,
 ) -> dict[str, torch.Tensor]:
-    """Both weighted terms and their sum `loss_dense`."""
+    """outputs: (class logits, embeddings, log depth) of `DenseAuxHead`; batch: `semantic`,
+    `instance`, `depth` (B, N, H, W). -> the weighted terms with a non-zero weight."""
     config = config or DenseAuxLossConfig()
-    out = {
-        "loss_dense_class": config.class_weight * dense_class_loss(class_logits, semantic),
-        "loss_dense_embed": config.embed_weight * discriminative_loss(embeddings, semantic, instance, config),
-    }
-    out["loss_dense"] = out["loss_dense_class"] + out["loss_dense_embed"]
+    class_logits, embeddings, log_depth = outputs
+    out = {}
+    if config.class_weight:
+        out["dense_class"] = config.class_weight * dense_class_loss(class_logits, batch["semantic"])
+    if config.embed_weight:
+        out["dense_embed"] = config.embed_weight * discriminative_loss(
+            embeddings, batch["semantic"], batch["instance"], config
+        )
+    if config.depth_weight:
+        out["dense_depth"] = config.depth_weight * scale_invariant_depth_loss(
+            log_depth, batch["depth"], config.depth_lambda
+        )
     return out

@@ -99,6 +99,8 @@ class Pano3DTaskConfig:
     real_data: RealDataConfig | None = None  # train on ScanNet / ScanNet200 / ScanNet++ / HyperSim instead
     real_val_data: RealDataConfig | None = None
     pool: SynthPoolConfig | None = None  # train on a rolling procedural pool instead of train_data
+    # stage "dense" without the geometry decoder: F_i = 0, no geometry loss (encoder pretraining)
+    dense_encoder_only: bool = False
     sampler: SequenceSamplerConfig = field(default_factory=SequenceSamplerConfig)
     transform: TransformConfig = field(default_factory=TransformConfig)
     sequences_per_scene: int = 4
@@ -123,10 +125,11 @@ def _merge(base: dict, overrides: dict) -> dict:
 class TwoPhaseModel(nn.Module):
     """Wraps `Pano3D` so that one `forward` runs a whole training step's passes (DDP needs that)."""
 
-    def __init__(self, model: Pano3D, stage: Stage) -> None:
+    def __init__(self, model: Pano3D, stage: Stage, encoder_only: bool = False) -> None:
         super().__init__()
         self.model = model
         self.stage = stage
+        self.encoder_only = encoder_only
 
     def forward(self, images: torch.Tensor, update_views: torch.Tensor | None = None):
         """images (B, N, 3, H, W) in [0, 1] -> (update output, render output) or (output, None)."""
@@ -148,8 +151,18 @@ class TwoPhaseModel(nn.Module):
 
 
     def _dense_forward(self, images: torch.Tensor):
-        """-> (GeometryOutput of all frames, (dense class logits, dense embeddings))."""
+        """-> (GeometryOutput of all frames or None, the head's dense read-outs). With
+        `encoder_only` the decoder is not run and F_i is zero (only E_i feeds the bridge)."""
         model = self.model
+        if self.encoder_only:
+            enc = model.backbone.encode(images)
+            B, N = images.shape[:2]
+            h, w = enc.grid
+            enc_features = enc.tokens.reshape(B, N, h, w, -1)
+            dec_dim = model.config.feature_dims()[1]
+            dec_features = enc_features.new_zeros(B, N, h, w, dec_dim)
+            _, mask_features = model.head.features(enc_features, dec_features, images)
+            return None, model.head.dense_outputs(mask_features)
         if model.config.backbone == "online":
             geometry = model.backbone.update(model.backbone.encode(images))[1]
         else:
@@ -203,7 +216,7 @@ class Pano3DTask:
             if model.head.dense_aux is None:
                 raise UserError("task stage 'dense' needs model_overrides.head.dense_aux: true")
             model.head.decoder.requires_grad_(False)  # not run in this stage
-        return TwoPhaseModel(model, self.config.stage)
+        return TwoPhaseModel(model, self.config.stage, self.config.dense_encoder_only)
 
     def _initial_model(self, cfg: Pano3DConfig) -> Pano3D:
         """The model that `init_from` starts: its backbone (sizes and weights) always; its head
@@ -314,16 +327,14 @@ class Pano3DTask:
         metrics: dict[str, float] = {}
         named: dict[str, torch.Tensor] = {}
         if stage == "dense":
-            geometry, (dense_logits, dense_embeddings) = model(batch["images"])
-            if inner.config.backbone == "online":
-                geo = online_geometry_loss_from_batch(geometry, batch, losses_cfg.online)
-            else:
-                geo = all_to_all_geometry_loss_from_batch(geometry, batch, losses_cfg.all_to_all)
-            named["geometry"] = losses_cfg.lambda_geo * geo["loss_geo"]
-            dense = dense_aux_losses(
-                dense_logits, dense_embeddings, batch["semantic"], batch["instance"], losses_cfg.dense_aux
-            )
-            named["dense_class"], named["dense_embed"] = dense["loss_dense_class"], dense["loss_dense_embed"]
+            geometry, dense = model(batch["images"])
+            if geometry is not None and losses_cfg.lambda_geo:
+                if inner.config.backbone == "online":
+                    geo = online_geometry_loss_from_batch(geometry, batch, losses_cfg.online)
+                else:
+                    geo = all_to_all_geometry_loss_from_batch(geometry, batch, losses_cfg.all_to_all)
+                named["geometry"] = losses_cfg.lambda_geo * geo["loss_geo"]
+            named.update(dense_aux_losses(dense, batch, losses_cfg.dense_aux))
             return StepOutput(sum(named.values()), _loss_metrics(named), named)
         if inner.config.backbone == "online":
             plan = plan_two_phase(batch, losses_cfg.two_phase, generator)
@@ -376,14 +387,10 @@ class Pano3DTask:
         """Dense auxiliary losses of a head with `dense_aux` (all frames of `batch`)."""
         if segmentation.dense_class_logits is None:
             return
-        cfg = self.config.losses.dense_aux
-        if cfg.class_weight == 0 and cfg.embed_weight == 0:
-            return
-        dense = dense_aux_losses(
-            segmentation.dense_class_logits, segmentation.dense_embeddings,
-            batch["semantic"], batch["instance"], cfg,
-        )  # fmt: skip
-        named["dense_class"], named["dense_embed"] = dense["loss_dense_class"], dense["loss_dense_embed"]
+        outputs = (
+            segmentation.dense_class_logits, segmentation.dense_embeddings, segmentation.dense_log_depth
+        )
+        named.update(dense_aux_losses(outputs, batch, self.config.losses.dense_aux))
 
     # ------------------------------------------------------------------ eval / export
     def evaluate(self, model: nn.Module, device: torch.device) -> dict[str, float]:
