@@ -119,3 +119,13 @@ def test_class_is_not_recoverable_from_colour(layouts):
     majority = np.bincount(labels).max() / len(labels)
     assert len(classes) >= 8
     assert (predicted == labels).mean() < max(0.5, majority + 0.2)
+
+
+def test_floor_plans_with_a_part_narrower_than_a_metre_still_get_lights():
+    # seed of pool scene 358 (scene_seed(10000019, 358)): a light is placed in a floor-plan part
+    # narrower than 1 m, where the old 0.5 m wall margin made numpy's uniform() raise
+    scene = build_scene(np.random.default_rng(1215215986))
+    assert scene.lights
+    lo, hi = scene.vertices.min(axis=0), scene.vertices.max(axis=0)
+    for light in scene.lights:
+        assert np.all(light.position[:2] > lo[:2]) and np.all(light.position[:2] < hi[:2])

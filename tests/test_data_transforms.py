@@ -15,6 +15,7 @@ from pano3d.data.transforms import (
     apply_transforms,
     color_jitter,
     fit_box,
+    hflip_sample,
     resize_crop,
 )
 
@@ -110,3 +111,38 @@ def test_apply_transforms_resizes_and_is_deterministic(sample):
     check_sample(a)
     assert a["images"].shape == (2, 3, 40, 48)
     assert all(torch.equal(a[k], b[k]) for k in ("images", "depth", "intrinsics"))
+
+
+def _world_points(depth: torch.Tensor, k: torch.Tensor, c2w: torch.Tensor) -> torch.Tensor:
+    local = camera_points(depth, k).reshape(-1, 3)
+    c2w = c2w.double()
+    return local @ c2w[:3, :3].T + c2w[:3, 3]
+
+
+def test_hflip_mirrors_the_world_consistently_across_frames(sample):
+    out = hflip_sample(sample)
+    check_sample(out)
+    mirror = torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)
+    for f in range(2):
+        assert torch.equal(out["images"][f], sample["images"][f].flip(-1))
+        assert torch.equal(out["semantic"][f], sample["semantic"][f].flip(-1))
+        before = _world_points(sample["depth"][f], sample["intrinsics"][f], sample["camera_poses"][f])
+        after = _world_points(out["depth"][f], out["intrinsics"][f], out["camera_poses"][f])
+        width = sample["depth"].shape[-1]
+        before = before.reshape(-1, width, 3).flip(1).reshape(-1, 3)  # pixel u -> W - 1 - u
+        assert torch.allclose(after, before * mirror, atol=1e-4)
+        rotation = out["camera_poses"][f][:3, :3].double()
+        assert torch.det(rotation) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_zoom_and_flip_are_seeded(sample):
+    cfg = TransformConfig(size=(48, 36), crop="random", jitter=None, zoom=(1.0, 1.5), hflip=0.5)
+    draws = [apply_transforms(sample, cfg, epoch=0, index=i) for i in range(6)]
+    again = [apply_transforms(sample, cfg, epoch=0, index=i) for i in range(6)]
+    assert all(torch.equal(a["images"], b["images"]) for a, b in zip(draws, again))
+    assert all(d["images"].shape[-2:] == (36, 48) for d in draws)
+    focal = {round(float(d["intrinsics"][0, 0, 0]), 3) for d in draws}
+    assert len(focal) > 1  # the zoom changes the focal length
+    plain = apply_transforms(sample, TransformConfig(size=(48, 36), crop="random", jitter=None), 0, 3)
+    legacy = apply_transforms(sample, TransformConfig(size=(48, 36), crop="random", jitter=None), 0, 3)
+    assert torch.equal(plain["images"], legacy["images"])

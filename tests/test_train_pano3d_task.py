@@ -92,3 +92,30 @@ def test_init_from_keeps_the_head_only_when_its_config_matches(tmp_path):
     assert changed.config.head.feature_mode == "E" and changed.head.bridge.feature_mode == "E"
     for name, value in first.backbone.state_dict().items():
         torch.testing.assert_close(changed.backbone.state_dict()[name], value, rtol=0, atol=0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("encoder_only", [True, False])
+def test_dense_stage_on_a_pool_lowers_the_dense_losses(tmp_path, encoder_only):
+    from pano3d.config import from_dict, to_dict
+
+    options = {
+        "model_overrides": {"freeze_encoder": False, "head": {"stem_channels": 8, "dense_aux": True}},
+        "dense_encoder_only": encoder_only,
+        "pool": {"root": str(tmp_path / "pool"), "seed": 9, "frames": 4, "size": [64, 48],
+                 "initial_scenes": 2, "scenes_per_item": 0.05, "window": 8},
+        "sampler": {"num_frames": 2, "min_stride": 1, "max_stride": 2},
+        "transform": {"size": [64, 48], "crop": "random", "jitter": None, "zoom": [1.0, 1.2], "hflip": 0.5},
+        "losses": {"lambda_geo": 1.0, "dense_aux": {"depth_weight": 1.0}},
+    }  # fmt: skip
+    raw = to_dict(_config(tmp_path, "dense", steps=30, **options))
+    raw["data"] = {"batch_size": 2, "shuffle": False}
+    raw["optim"] = {"lr": 3e-3, "clip_per_group": True}
+    cfg = from_dict(TrainConfig, raw)
+    result = Trainer(cfg).fit()
+    records = [r for r in read_log(result.run_dir / "log.jsonl") if r.get("kind") == "train"]
+    dense_class = [r["loss_dense_class"] for r in records]
+    assert len(dense_class) == 30
+    assert _mean(dense_class[-6:]) < 0.8 * _mean(dense_class[:6]), dense_class
+    assert ("loss_geometry" in records[-1]) is (not encoder_only)
+    assert (result.export_path / "config.json").is_file()

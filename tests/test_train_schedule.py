@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from pano3d.train.config import ScheduleConfig
-from pano3d.train.schedule import WarmupStepDecay, build_scheduler
+from pano3d.train.schedule import WarmupCosine, WarmupStepDecay, build_scheduler
 
 
 def schedule_config(warmup: int, decay_at: list[float], factor: float) -> ScheduleConfig:
@@ -56,3 +56,25 @@ def test_scheduler_drives_optimizer_lr_and_round_trips():
     fresh = build_scheduler(fresh_opt, schedule_config(2, [0.5], 0.5), 8)
     fresh.load_state_dict(state)
     assert fresh.last_epoch == 6
+
+
+def test_cosine_warms_up_then_falls_to_min_factor():
+    factor = WarmupCosine(warmup_steps=10, total_steps=111, min_factor=0.1)  # 100 cosine steps
+    assert factor(0) == pytest.approx(0.1) and factor(9) == pytest.approx(1.0)
+    assert factor(10) == pytest.approx(1.0)
+    assert factor(60) == pytest.approx(0.55)
+    assert factor(110) == pytest.approx(0.1)
+    values = [factor(s) for s in range(10, 111)]
+    assert all(a >= b for a, b in zip(values, values[1:]))
+
+
+def test_cosine_from_config():
+    params = [torch.nn.Parameter(torch.zeros(1))]
+    opt = torch.optim.AdamW(params, lr=2.0)
+    sched = build_scheduler(opt, ScheduleConfig(warmup_steps=0, kind="cosine", min_factor=0.0), total_steps=5)
+    lrs = []
+    for _ in range(5):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(2.0) and lrs[-1] == pytest.approx(0.0, abs=1e-9)

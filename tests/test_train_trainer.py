@@ -105,3 +105,30 @@ def test_bf16_autocast_run_when_supported_else_fp32(tmp_path):
     assert start["precision"] == result.precision
     weights = load_weights(result.export_path)
     assert all(t.dtype == torch.float32 and torch.isfinite(t).all() for t in weights.values())  # fp32 master
+
+
+def _two_group_optimizer():
+    big, small = torch.nn.Parameter(torch.zeros(3)), torch.nn.Parameter(torch.zeros(4))
+    big_nd = torch.nn.Parameter(torch.zeros(2))
+    opt = torch.optim.AdamW([
+        {"name": "decoder", "params": [big]}, {"name": "decoder.no_decay", "params": [big_nd]},
+        {"name": "head", "params": [small]},
+    ])  # fmt: skip
+    big.grad = torch.tensor([30.0, 40.0, 0.0])
+    big_nd.grad = torch.zeros(2)
+    small.grad = torch.tensor([0.3, 0.4, 0.0, 0.0])
+    return opt, [big, big_nd, small]
+
+
+def test_per_group_clipping_keeps_small_groups_untouched():
+    from pano3d.train.trainer import clip_gradients
+
+    opt, params = _two_group_optimizer()
+    total = clip_gradients(opt, params, 1.0, per_group=True)
+    assert total == pytest.approx((50.0**2 + 0.5**2) ** 0.5, rel=1e-5)
+    assert float(params[0].grad.norm()) == pytest.approx(1.0, rel=1e-4)
+    assert torch.allclose(params[2].grad, torch.tensor([0.3, 0.4, 0.0, 0.0]))  # below the limit
+
+    opt, params = _two_group_optimizer()
+    clip_gradients(opt, params, 1.0, per_group=False)  # one global norm shrinks the small group too
+    assert float(params[2].grad.norm()) < 0.02

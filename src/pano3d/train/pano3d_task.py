@@ -406,9 +406,12 @@ class Pano3DTask:
                         totals[f"val_{key}"] = totals.get(f"val_{key}", 0.0) + value / len(dataset)
         return totals
 
-    def export(self, model: nn.Module, path: Path) -> Path:
-        """Write the trained Pano3D as a model folder. An online model records its training
-        resolution as `img_size`, the resolution `pano3d predict` then resizes inputs to."""
+    def export(
+        self, model: nn.Module, path: Path, dtype: torch.dtype | None = None, provenance: dict | None = None
+    ) -> Path:
+        """Write the trained Pano3D as a model folder (weights stored in `dtype`, e.g. bfloat16 for
+        the phase checkpoints kept in git). An online model records its training resolution as
+        `img_size`, the resolution `pano3d predict` then resizes inputs to."""
         inner = model.module.model if hasattr(model, "module") else model.model
         size = self.config.transform.size
         if inner.config.backbone == "online" and size and max(size) % inner.patch_size == 0:
@@ -416,7 +419,7 @@ class Pano3DTask:
         folder = Path(path)
         if folder.suffix == ".safetensors":
             folder = folder.with_suffix("")
-        return inner.save_pretrained(folder)
+        return inner.save_pretrained(folder, dtype=dtype, provenance=provenance)
 
 
 def _loss_metrics(named: dict[str, torch.Tensor]) -> dict[str, float]:

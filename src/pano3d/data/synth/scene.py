@@ -287,9 +287,9 @@ def build_scene(rng: np.random.Generator) -> SceneGeometry:
     lights = []
     for _ in range(int(rng.integers(1, 4))):
         x0, y0, x1, y1 = room.rectangles[int(rng.integers(len(room.rectangles)))]
-        position = np.array(
-            [rng.uniform(x0 + 0.5, x1 - 0.5), rng.uniform(y0 + 0.5, y1 - 0.5), room.height - 0.3]
-        )
+        # 0.5 m from the walls; a part of the floor plan narrower than 1 m gets a quarter of its width
+        mx, my = (0.5 if x1 - x0 >= 1 else (x1 - x0) / 4), (0.5 if y1 - y0 >= 1 else (y1 - y0) / 4)
+        position = np.array([rng.uniform(x0 + mx, x1 - mx), rng.uniform(y0 + my, y1 - my), room.height - 0.3])
         warmth = rng.uniform(-0.1, 0.1)
         lights.append(Light(position, rng.uniform(1.2, 2.2) * np.array([1 + warmth, 1.0, 1 - warmth])))
     return SceneGeometry(
