@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pano3d.inference.prediction import Prediction, Segment
+from pano3d.prediction import Prediction, Segment
 
 HEIGHT, WIDTH, FRAMES = 32, 40, 3
 CLASS_NAMES = ["floor", "chair", "table"]

@@ -12,8 +12,8 @@ from pano3d.backbones.online.offline import (
     encode_views,
     group_by_size,
     inference_multi_ar,
-    linspace_keyframes,
     memory_batches,
+    official_keyframes,
     reconstruct_offline,
 )
 from test_backbone_online import fixture_model, rel_err
@@ -38,8 +38,8 @@ def expected():
 
 
 def test_schedule_helpers_match_the_demo_defaults():
-    assert linspace_keyframes(5, 3) == [0, 2, 4]
-    assert linspace_keyframes(3, 10) == [0, 1, 2]
+    assert official_keyframes(5, 3) == [0, 2, 4]
+    assert official_keyframes(3, 10) == [0, 1, 2]
     assert memory_batches(3, init_num_images=2, batch_num_views=1) == [2, 1]
     assert memory_batches(7, init_num_images=2, batch_num_views=3) == [2, 3, 2]
     assert memory_batches(1) == [1]

@@ -5,7 +5,7 @@ import pano3d.export.writer as writer
 from export_support import FRAMES, make_prediction
 from pano3d.errors import UserError
 from pano3d.export.writer import ExportOptions, write_outputs
-from pano3d.inference.prediction import Prediction
+from pano3d.prediction import Prediction
 
 EXPECTED_TOP = {
     "points.ply",

@@ -10,12 +10,13 @@ import torch
 import trimesh
 from PIL import Image
 
+import pano3d
 from pano3d.cli.main import main
 from pano3d.data.synth.generate import generate_scene
 from pano3d.inference.inputs import InputFrames
-from pano3d.inference.prediction import Prediction
 from pano3d.model import Pano3D
 from pano3d.model.config import pano3d_preset
+from pano3d.prediction import Prediction
 
 
 @pytest.fixture(scope="module")
@@ -94,12 +95,13 @@ def test_query_gives_text_dependent_relevance(assets, tmp_path):
 def test_python_api_predict_and_query(assets):
     model = Pano3D.from_pretrained(assets / "online")
     scene = generate_scene(12, frames=4, size=(64, 48))
-    pred = model.predict(list(scene.images), resolution=64)
+    pred = pano3d.predict(model, list(scene.images), resolution=64)
     assert pred.num_frames == 4 and pred.points.shape == (4, 64, 64, 3)
     relevance = pred.query(["sofa", "ceiling lamp"])
     assert relevance.shape == (2, 4, 64, 64)
     assert not np.allclose(relevance[0], relevance[1])
-    again = model.predict(list(scene.images), resolution=64)
+    with pytest.warns(DeprecationWarning, match="pano3d.predict"):
+        again = model.predict(list(scene.images), resolution=64)  # the deprecated method still works
     np.testing.assert_array_equal(pred.points, again.points)  # deterministic
 
 
@@ -137,8 +139,8 @@ def test_predict_stream_writes_incrementally(assets, tmp_path):
 
 def test_export_threshold_follows_the_model_recommendation(assets):
     from pano3d.inference.postprocess import PostprocessConfig
-    from pano3d.inference.prediction import DEFAULT_MIN_CONFIDENCE
     from pano3d.inference.predictor import PredictOptions, Predictor
+    from pano3d.prediction import DEFAULT_MIN_CONFIDENCE
 
     model = Pano3D.from_pretrained(assets / "online")
     images = list(generate_scene(12, frames=3, size=(64, 48)).images)
@@ -158,7 +160,7 @@ def test_export_threshold_follows_the_model_recommendation(assets):
 def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, precision, monkeypatch):
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.layers import onednn_linear
-    from pano3d.train.autocast import probe_bf16
+    from pano3d.runtime.precision import probe_bf16
 
     if not onednn_linear.onednn_linear_supported():
         pytest.skip("oneDNN linear unavailable")

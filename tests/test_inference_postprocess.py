@@ -15,7 +15,7 @@ from pano3d.inference.postprocess import (
     segment_queries,
     semantic_probabilities,
 )
-from pano3d.inference.prediction import Segment
+from pano3d.prediction import Segment
 
 CLASSES = ["wall", "chair", "table"]
 IS_THING = np.array([False, True, True])

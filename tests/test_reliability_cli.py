@@ -826,7 +826,7 @@ def test_output_to_dev_full_is_refused_without_replacing_the_device(tmp_path, ca
 def _predict_ok(inputs, out, env, capsys, *extra):
     code, stdout, err = run_cli(predict_argv(inputs, out, env.model, *extra), capsys)
     assert code == 0, err
-    from pano3d.inference.prediction import Prediction
+    from pano3d.prediction import Prediction
 
     return Prediction.load(out)
 

@@ -97,7 +97,7 @@ def test_restores_global_torch_settings(tmp_path):
 
 
 def test_bf16_autocast_run_when_supported_else_fp32(tmp_path):
-    from pano3d.train.autocast import probe_bf16
+    from pano3d.runtime.precision import probe_bf16
 
     result = Trainer(toy_config(tmp_path / "r", steps=6, precision="auto")).fit()
     assert result.precision == ("bf16" if probe_bf16(torch.device("cpu")) else "fp32")

@@ -17,7 +17,7 @@ from PIL import Image
 
 from pano3d.eval.dataset_io import read_scene
 from pano3d.export.colors import semantic_colors
-from pano3d.inference.prediction import Prediction
+from pano3d.prediction import Prediction
 
 
 def main() -> None:

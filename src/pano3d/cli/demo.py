@@ -49,9 +49,11 @@ def _load_model(name: str, device: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    from pano3d.cli.eval import main_eval
     from pano3d.data.synth.generate import generate_scene, parse_size, scene_seed
     from pano3d.data.synth.writer import write_scene
+    from pano3d.eval.report import write_json
+    from pano3d.eval.run import EvalRun, evaluate_dataset
+    from pano3d.export.writer import write_outputs
     from pano3d.inference.inputs import InputFrames
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.utils.atomic import atomic_dir
@@ -82,12 +84,10 @@ def run(args: argparse.Namespace) -> int:
         frames = InputFrames(list(scene.images), [str(i) for i in range(len(scene.images))])
         prediction = Predictor(model, options).predict(frames)
         say("[3/4] writing the point cloud, label maps, COLMAP model, GLB files and viewer")
-        prediction.save(tmp / "prediction" / scene.name)
+        write_outputs(prediction, tmp / "prediction" / scene.name)
         say("[4/4] evaluating against the scene's ground truth")
-        main_eval(
-            ["--data", str(tmp / "scene"), "--pred", str(tmp / "prediction"), "--protocol", "all",
-             "-o", str(tmp / "metrics.json"), "--quiet"]
-        )  # fmt: skip
+        report = evaluate_dataset(EvalRun(data=tmp / "scene", pred=tmp / "prediction", progress=False))
+        write_json(tmp / "metrics.json", report)
     _print_summary(out, scene.name, time.perf_counter() - start)
     return 0
 

@@ -11,8 +11,6 @@ Formats and definitions: docs/evaluation.md.
 from __future__ import annotations
 
 import argparse
-import importlib
-import sys
 from pathlib import Path
 
 from pano3d.errors import UserError
@@ -104,88 +102,31 @@ def _run_drop_in(args: argparse.Namespace) -> int:
     return _emit(data, table, args)
 
 
-def _model_predictions(model: str):
-    try:
-        predictor = importlib.import_module("pano3d.inference.predictor")
-    except ImportError:
-        raise UserError(
-            "--model needs the inference module (pano3d.inference.predictor), which is not available; "
-            "run 'pano3d predict' and pass its outputs with --pred DIR"
-        ) from None
-    hook = getattr(predictor, "predict_for_eval", None)
-    if hook is None:
-        raise UserError(
-            "--model needs the inference module's pano3d.inference.predictor.predict_for_eval(model, "
-            "scene_dir), which this installation lacks; run 'pano3d predict' and pass --pred DIR"
-        )
-    return lambda scene_dir: hook(model, scene_dir)
-
-
 def _run_protocols(args: argparse.Namespace) -> int:
-    import numpy as np
-    from tqdm import tqdm
-
+    # function-level imports (here and in the other verbs) keep `pano3d --help` fast
     from pano3d.eval import protocols as P
-    from pano3d.eval.dataset_io import (
-        PREDICTION_FILE,
-        list_scenes,
-        prediction_from_arrays,
-        read_prediction,
-        read_scene,
-    )
-    from pano3d.eval.report import build_report, format_table
-    from pano3d.eval.scene import select_frames
+    from pano3d.eval.report import format_table
+    from pano3d.eval.run import PROTOCOLS, EvalRun, ModelPredictions, evaluate_dataset
 
     if args.data is None or (args.pred is None) == (args.model is None):
         raise UserError("'pano3d eval' needs --data DIR and exactly one of --pred DIR or --model M")
-    if args.frame_count < 1:
-        raise UserError("--frame-count must be >= 1")
-    protocols = ("unite", "iggt", "pq") if args.protocol == "all" else (args.protocol,)
-    shard = _parse_shard(args.shard)  # check every argument before reading any file
-    scenes = list_scenes(args.data)
-    if shard:
-        scenes = scenes[shard[0] :: shard[1]]
-    model_predict = _model_predictions(args.model) if args.model else None
-    unite_opts = P.UniteOptions(min_region_size=args.min_region_size)
-    iggt_opts = P.IggtOptions(
-        voxel_size=args.voxel_size, min_confidence=args.min_confidence, align=not args.no_align
+    run = EvalRun(
+        data=args.data,
+        pred=args.pred,
+        predict=ModelPredictions(args.model) if args.model else None,
+        protocols=PROTOCOLS if args.protocol == "all" else (args.protocol,),
+        classes=args.classes,
+        frames=args.frames,
+        frame_count=args.frame_count,
+        shard=_parse_shard(args.shard),
+        unite=P.UniteOptions(min_region_size=args.min_region_size),
+        iggt=P.IggtOptions(
+            voxel_size=args.voxel_size, min_confidence=args.min_confidence, align=not args.no_align
+        ),
+        progress=not args.quiet,
     )
-    classes = None
-    scene_stats: dict[str, dict] = {}
-    for scene_dir in tqdm(scenes, desc="eval", unit="scene", disable=args.quiet, file=sys.stderr):
-        gt = read_scene(scene_dir, args.classes)
-        scene_classes = {
-            "ids": list(gt.class_ids),
-            "names": list(gt.class_names),
-            "thing_ids": list(gt.thing_ids),
-        }
-        if classes is None:
-            classes = scene_classes
-        elif classes != scene_classes:
-            raise UserError(f"scene {gt.name} uses other classes than the first scene; pass --classes")
-        if model_predict is not None:
-            pred, frames = prediction_from_arrays(model_predict(scene_dir), gt, f"model output for {gt.name}")
-        else:
-            pred, frames = read_prediction(args.pred / gt.name / PREDICTION_FILE, gt)
-        keep = select_frames(len(frames), args.frames, args.frame_count)
-        gt_sub, pred_sub = gt.subset(np.asarray(frames)[keep]), pred.subset(keep)
-        stats = {}
-        for protocol in protocols:
-            try:
-                if protocol == "unite":
-                    stats["unite"] = P.unite_scene(gt_sub, pred_sub, unite_opts)
-                elif protocol == "iggt":
-                    stats["iggt"] = P.iggt_scene(gt_sub, pred_sub, iggt_opts)
-                else:
-                    stats["pq"] = P.pq_scene(gt_sub, pred_sub)
-            except ValueError as exc:
-                raise UserError(f"scene {gt.name}, protocol {protocol}: {exc}") from None
-        scene_stats[gt.name] = stats
-    options = {"frames": args.frames, "frame_count": args.frame_count}
-    options.update(unite=vars(unite_opts), iggt=vars(iggt_opts))
-    report = build_report(scene_stats, protocols, classes or {}, options)
-    if shard:
-        report["shard"] = {"index": shard[0], "count": shard[1]}
+    run.validate()  # every argument is checked before any file is read
+    report = evaluate_dataset(run)
     return _emit(report, format_table(report), args)
 
 
@@ -204,10 +145,3 @@ def run(args: argparse.Namespace) -> int:
     if args.merge:
         return _run_merge(args)
     return _run_protocols(args)
-
-
-def main_eval(argv: list[str]) -> int:
-    """Run `pano3d eval` with these arguments from Python (used by `pano3d demo`)."""
-    parser = argparse.ArgumentParser(prog="pano3d eval")
-    add_arguments(parser)
-    return run(parser.parse_args(argv))

@@ -136,12 +136,12 @@ def run(args: argparse.Namespace) -> int:
         return _run_streaming(args, options, start)
     frames = collect_inputs(args.inputs, every=args.every, fps=args.fps, max_frames=args.max_frames)
     model = load_model(args.model, args.device)
-    from pano3d.export.writer import ExportOptions
+    from pano3d.export.writer import ExportOptions, write_outputs
 
     export = ExportOptions(voxel_size=args.voxel_size, colmap=not args.no_colmap, glb=not args.no_glb)
     export.validate()
     prediction = Predictor(model, options).predict(frames)
-    out = prediction.save(args.output, export)
+    out = write_outputs(prediction, args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)
     return 0
 

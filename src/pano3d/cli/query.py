@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from pano3d.export.query import write_query_outputs
-    from pano3d.inference.prediction import Prediction
+    from pano3d.prediction import Prediction
     from pano3d.text.cache import embed_texts
 
     texts = [t.strip() for t in args.texts]

@@ -15,7 +15,7 @@ import numpy as np
 from PIL import Image
 
 from pano3d.export.pointcloud import PointCloud
-from pano3d.inference.prediction import Prediction
+from pano3d.prediction import Prediction
 
 
 def rotation_to_quaternion(rotation: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ import numpy as np
 from pano3d.export.colors import NONE_COLOR, label_palette, viridis
 from pano3d.export.frustums import default_frustum_depth, frustum_segments
 from pano3d.export.pointcloud import PointCloud
-from pano3d.inference.prediction import Prediction
+from pano3d.prediction import Prediction
 
 DEFAULT_MAX_POINTS = 300_000
 _PLACEHOLDER = re.compile(r"__(CSP|TITLE|DATA|THREE|APP)__")

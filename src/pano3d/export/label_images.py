@@ -17,7 +17,7 @@ import numpy as np
 from PIL import Image
 
 from pano3d.export.colors import instance_colors
-from pano3d.inference.prediction import Prediction
+from pano3d.prediction import Prediction
 
 SCANNET_ENCODING = "label*1000+instance"
 PLAIN_ENCODING = "instance"

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pano3d.inference.prediction import Prediction
+from pano3d.prediction import Prediction
 
 
 @dataclass

@@ -3,7 +3,7 @@
     OUT/query/relevance.npz          texts (T,) str, relevance (T, N, H, W) float16
     OUT/query/<text>/<frame>.jpg     the frame in grey, turning green where the text is relevant
 
-The relevance formula is in `pano3d.inference.prediction`. OUT/query/ is replaced atomically,
+The relevance formula is in `pano3d.prediction.record`. OUT/query/ is replaced atomically,
 then OUT/viewer.html is rewritten (atomically) with one "Query" colour mode per text.
 """
 
@@ -19,7 +19,7 @@ from PIL import Image
 from pano3d.errors import UserError
 from pano3d.export.names import frame_file_stems
 from pano3d.export.writer import ExportOptions, write_viewer_file
-from pano3d.inference.prediction import Prediction
+from pano3d.prediction import Prediction
 from pano3d.utils.atomic import atomic_dir
 
 RELEVANT_GREEN = np.array([40.0, 230.0, 60.0])

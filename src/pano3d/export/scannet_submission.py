@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from pano3d.errors import UserError
 from pano3d.export.pointcloud import PointCloud, majority_per_group
-from pano3d.inference.prediction import Segment
+from pano3d.prediction import Segment
 
 
 @dataclass

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from pano3d.export.pointcloud import PointCloud
-from pano3d.inference.postprocess import segment_geometry
-from pano3d.inference.prediction import Prediction, Segment
+from pano3d.prediction import Prediction, Segment
+from pano3d.prediction.segments import segment_geometry
 
 
 def segments_for_cloud(prediction: Prediction, cloud: PointCloud) -> list[Segment]:

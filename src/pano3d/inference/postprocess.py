@@ -27,15 +27,15 @@ all queries) through `iter_mask_probability_tiles`, with at most `tile_elements`
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from pano3d.errors import NonFiniteError, UserError
-from pano3d.inference.prediction import DEFAULT_MIN_CONFIDENCE, Prediction, Segment
+from pano3d.prediction import DEFAULT_MIN_CONFIDENCE, Prediction, Segment, resolve_min_confidence
+from pano3d.prediction.masks import iter_mask_probability_tiles, resize_logits_rows
+from pano3d.prediction.segments import segment_geometry
 
 
 @dataclass
@@ -73,16 +73,6 @@ class PostprocessConfig:
             raise UserError("postprocess: iterations and tile_elements must be >= 1")
 
 
-def with_model_min_confidence(config: PostprocessConfig, model) -> PostprocessConfig:
-    """`config` with `min_confidence` filled in when unset: the model's recommended threshold
-    (`Pano3DConfig.min_confidence`), else DEFAULT_MIN_CONFIDENCE."""
-    if config.min_confidence is not None:
-        return config
-    recommended = getattr(getattr(model, "config", None), "min_confidence", None)
-    threshold = DEFAULT_MIN_CONFIDENCE if recommended is None else float(recommended)
-    return replace(config, min_confidence=threshold)
-
-
 @dataclass
 class ModelOutputs:
     """What the model returns for one sequence of N frames (torch or numpy, any float dtype).
@@ -115,48 +105,6 @@ class SegmentationResult:
     instance: np.ndarray
     segments: list[Segment]
     query_scores: np.ndarray
-
-
-def _bilinear_taps(out_size: int, in_size: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Source indices i0, i1 and weight of i1 for each output index (align_corners=False)."""
-    scale = in_size / out_size
-    src = ((torch.arange(out_size, dtype=torch.float64) + 0.5) * scale - 0.5).clamp(min=0.0)
-    i0 = src.floor().long().clamp(max=in_size - 1)
-    i1 = (i0 + 1).clamp(max=in_size - 1)
-    return i0, i1, (src - i0).float()
-
-
-def resize_logits_rows(logits: torch.Tensor, size: tuple[int, int], rows: slice) -> torch.Tensor:
-    """Bilinear resize of (K, h, w) logits to (K, H, W), computing only output rows `rows`.
-
-    Equals `F.interpolate(logits[None], size, mode="bilinear", align_corners=False)[0][:, rows]`:
-    rows are interpolated by hand (two source rows per output row), columns by `F.interpolate`.
-    """
-    height, width = size
-    y0, y1, wy = (t[rows].to(logits.device) for t in _bilinear_taps(height, logits.shape[1]))
-    logits = logits.float()
-    vertical = torch.lerp(logits.index_select(1, y0), logits.index_select(1, y1), wy[None, :, None])
-    num, band, _ = vertical.shape
-    flat = vertical.reshape(num * band, 1, -1)
-    return F.interpolate(flat, size=width, mode="linear", align_corners=False).reshape(num, band, width)
-
-
-def iter_mask_probability_tiles(
-    mask_logits: torch.Tensor, size: tuple[int, int], tile_elements: int = 1 << 23, channels: int = 0
-) -> Iterator[tuple[int, slice, torch.Tensor]]:
-    """Yield (frame, rows, probabilities (K, len(rows), W)) covering every frame of (K, N, h, w).
-
-    Bands hold about `tile_elements` values per channel row, counting max(K, `channels`) channels
-    (pass the number of classes when the caller expands tiles to (C, rows, W)).
-    """
-    num_queries, num_frames = mask_logits.shape[:2]
-    height, width = size
-    band = max(1, min(height, tile_elements // max(1, max(num_queries, channels) * width)))
-    for frame in range(num_frames):
-        frame_logits = mask_logits[:, frame].float()
-        for start in range(0, height, band):
-            rows = slice(start, min(height, start + band))
-            yield frame, rows, resize_logits_rows(frame_logits, size, rows).sigmoid_()
 
 
 def semantic_probabilities(
@@ -290,28 +238,6 @@ def _build_segments(
     return segments, query_to_segment
 
 
-def segment_geometry(segments: list[Segment], point_instance: np.ndarray, xyz: np.ndarray) -> list[Segment]:
-    """Fill point_count / box_min / box_max from a point cloud: point_instance (P,), xyz (P, 3)."""
-    result = []
-    order = np.argsort(point_instance, kind="stable")
-    sorted_ids = point_instance[order]
-    for segment in segments:
-        lo, hi = np.searchsorted(sorted_ids, [segment.id, segment.id + 1])
-        if hi == lo:
-            result.append(replace(segment, point_count=0, box_min=None, box_max=None))
-            continue
-        pts = xyz[order[lo:hi]]
-        result.append(
-            replace(
-                segment,
-                point_count=int(hi - lo),
-                box_min=[float(v) for v in pts.min(axis=0)],
-                box_max=[float(v) for v in pts.max(axis=0)],
-            )
-        )
-    return result
-
-
 def _numpy(value, dtype) -> np.ndarray:
     if isinstance(value, torch.Tensor):
         value = (
@@ -363,7 +289,7 @@ def build_prediction(
             depth = depth.copy()
             depth[bad] = 0.0
         notes.append(f"{int(bad.sum())} pixel(s) had a non-finite 3D point or confidence and were dropped")
-    config = with_model_min_confidence(config, model=None)  # unset: the library default
+    config = replace(config, min_confidence=resolve_min_confidence(config.min_confidence))
     valid = confidence >= config.min_confidence
     segments = segment_geometry(result.segments, result.instance[valid], points[valid])
     has_queries = outputs.query_embeddings is not None and outputs.logit_scale is not None

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from pano3d.backbones.online.keyframes import linspace_keyframes
 from pano3d.errors import UserError
 from pano3d.geometry.cameras import (
     camera_poses_from_pointmaps,
@@ -25,16 +27,12 @@ from pano3d.geometry.cameras import (
     estimate_focal,
     intrinsics_from_focal,
 )
-from pano3d.inference.inputs import InputFrames
-from pano3d.inference.postprocess import (
-    ModelOutputs,
-    PostprocessConfig,
-    build_prediction,
-    with_model_min_confidence,
-)
-from pano3d.inference.prediction import Prediction
+from pano3d.inference.inputs import InputFrames, collect_inputs
+from pano3d.inference.postprocess import ModelOutputs, PostprocessConfig, build_prediction
 from pano3d.inference.resize import all_to_all_target_size, online_target_size, prepare_frames
 from pano3d.layers.onednn_linear import onednn_inference
+from pano3d.prediction import Prediction, resolve_min_confidence
+from pano3d.runtime.precision import resolve_precision
 
 Precision = Literal["auto", "fp32", "bf16"]
 
@@ -73,16 +71,12 @@ class PredictOptions:
             raise UserError(f"--max-pixels must be between 196 and 50,000,000, got {self.max_pixels}")
 
 
-def linspace_keyframes(num_frames: int, count: int) -> list[int]:
-    """`count` frame indices spread uniformly over [0, num_frames - 1], first and last included."""
-    count = min(count, num_frames)
-    return sorted({int(i) for i in np.linspace(0, num_frames - 1, count).round()})
-
-
-def _precision_context(precision: Precision, device: torch.device):
-    from pano3d.train.autocast import resolve_precision
-
-    return resolve_precision(precision, device)
+def postprocess_for(options: PredictOptions, model) -> PostprocessConfig:
+    """The post-processing of a run: `options.postprocess` with its confidence threshold resolved
+    against the model's recommendation (`resolve_min_confidence`) and tiles on `options.device`."""
+    recommended = getattr(getattr(model, "config", None), "min_confidence", None)
+    threshold = resolve_min_confidence(options.postprocess.min_confidence, recommended)
+    return replace(options.postprocess, min_confidence=threshold, device=options.device)
 
 
 def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor | None, conf: torch.Tensor | None):
@@ -111,11 +105,9 @@ class Predictor:
 
     def __init__(self, model, options: PredictOptions | None = None) -> None:
         self.model = model.eval()
-        self.options = options or PredictOptions()
+        self.options = options or PredictOptions()  # read only: never changed here
         self.options.validate()
-        self.options.postprocess = replace(
-            with_model_min_confidence(self.options.postprocess, model), device=self.options.device
-        )
+        self.postprocess = postprocess_for(self.options, model)
         self.device = torch.device(self.options.device)
         self.model.to(self.device)
         self.class_names = list(model.class_names)
@@ -163,14 +155,14 @@ class Predictor:
         if len(resized) == 1:
             notes.append("single view: the reconstruction is monocular (one pointmap, identity pose)")
         tensor = torch.from_numpy(resized).permute(0, 3, 1, 2).float().div_(255.0)[None]
-        precision = _precision_context(self.options.precision, self.device)
+        precision = resolve_precision(self.options.precision, self.device)
         notes.append(f"precision {precision.name} on {self.device}")
         self._autocast = precision.autocast
         online = self.model.config.backbone == "online"
         with onednn_inference(self.model, self.device, precision.dtype), torch.inference_mode():
             outputs = self._run_online(tensor, notes) if online else self._run_all_to_all(tensor, notes)
         prediction = build_prediction(
-            outputs, resized, list(names), self.class_names, self.is_thing, self.options.postprocess, notes
+            outputs, resized, list(names), self.class_names, self.is_thing, self.postprocess, notes
         )
         prediction.text_encoder = self.model.config.head.text_encoder or ""
         prediction.text_template = getattr(self.model.config.head, "text_template", "{}") or "{}"
@@ -239,34 +231,19 @@ class Predictor:
         )
 
 
-def predict(model, frames, options: PredictOptions | None = None) -> Prediction:
-    """Convenience wrapper: `Predictor(model, options).predict(frames)`."""
-    return Predictor(model, options).predict(frames)
+def predict(model, images, options: PredictOptions | None = None, **kwargs) -> Prediction:
+    """Images -> `Prediction` (labelled point cloud, cameras, label maps, query data).
 
-
-_EVAL_PREDICTORS: dict[str, Predictor] = {}
-
-
-def predict_for_eval(model, scene_dir, options: PredictOptions | None = None) -> dict:
-    """Predict on the `color/` frames of a scene folder and return the arrays of a
-    `predictions.npz` (what `pano3d eval --model` consumes). `model` is a Pano3D or a name / path."""
-    from pathlib import Path
-
-    from pano3d.inference.inputs import collect_inputs
-
-    if isinstance(model, (str, Path)):
-        key = str(model)
-        if key not in _EVAL_PREDICTORS:
-            from pano3d.model import Pano3D
-
-            _EVAL_PREDICTORS[key] = Predictor(
-                Pano3D.from_pretrained(key), options or PredictOptions(progress=False)
-            )
-        predictor = _EVAL_PREDICTORS[key]
-    else:
-        predictor = Predictor(model, options or PredictOptions(progress=False))
-    color = Path(scene_dir) / "color"
-    if not color.is_dir():
-        raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")
-    frames = collect_inputs([color])
-    return predictor.predict(frames).to_npz_arrays()
+    `model`: a `Pano3D`. images: a list of (H, W, 3) uint8 arrays, an (N, H, W, 3) uint8 array,
+    file / folder / video paths, or `InputFrames`. Keyword arguments set `PredictOptions` fields
+    (keyframes, render_chunk, resolution, device, precision, classes, ...); progress bars are off
+    unless `options` or `progress=True` says otherwise. Also available as `pano3d.predict`.
+    """
+    options = replace(options or PredictOptions(progress=False), **kwargs)
+    if isinstance(images, (str, Path)) or (
+        isinstance(images, (list, tuple)) and images and isinstance(images[0], (str, Path))
+    ):
+        images = collect_inputs([images] if isinstance(images, (str, Path)) else list(images))
+    elif not isinstance(images, InputFrames):
+        images = list(np.asarray(images)) if isinstance(images, np.ndarray) else list(images)
+    return Predictor(model, options).predict(images)

@@ -39,22 +39,22 @@ import os
 import resource
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+from pano3d.backbones.online.keyframes import linspace_keyframes
 from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
-from pano3d.inference.postprocess import PostprocessConfig, segment_queries, with_model_min_confidence
+from pano3d.inference.inputs import load_image
+from pano3d.inference.postprocess import PostprocessConfig, segment_queries
+from pano3d.inference.predictor import PredictOptions, cameras_from_geometry, postprocess_for
 from pano3d.inference.resize import crop_resize, online_target_size
 from pano3d.layers.onednn_linear import onednn_inference
+from pano3d.runtime.precision import resolve_precision
 from pano3d.utils.atomic import atomic_dir
-
-if TYPE_CHECKING:
-    from pano3d.inference.predictor import PredictOptions
 
 _COUNT_WIDTH = 12  # the vertex count is written zero-padded to this width, then patched in place
 
@@ -103,8 +103,6 @@ class FrameFiles:
         return len(self.paths)
 
     def __getitem__(self, index: int) -> tuple[str, np.ndarray]:
-        from pano3d.inference.inputs import load_image
-
         path = self.paths[index]
         return path.stem, load_image(path)
 
@@ -171,11 +169,6 @@ def _named(item, index: int) -> tuple[str, np.ndarray]:
     return f"{index:06d}", np.asarray(item)
 
 
-def linspace_indices(num_frames: int, count: int) -> list[int]:
-    count = max(1, min(count, num_frames))
-    return sorted({int(i) for i in np.linspace(0, num_frames - 1, count).round()})
-
-
 def _to_tensor(images: list[np.ndarray], device: torch.device) -> torch.Tensor:
     array = np.stack(images)
     return torch.from_numpy(array).to(device).permute(0, 3, 1, 2).float().div_(255.0)[None]
@@ -211,14 +204,11 @@ def stream_predict(
         raise UserError(f"chunk must be >= 1, got {options.chunk}")
     if model.config.backbone != "online":
         raise UserError("streaming prediction needs a model with the online backbone")
-    from pano3d.inference.predictor import cameras_from_geometry
-    from pano3d.train.autocast import resolve_precision
-
     start = time.perf_counter()
     device = torch.device(options.device)
     model = model.eval().to(device)
     precision = resolve_precision(options.precision, device)
-    config = replace(with_model_min_confidence(options.postprocess, model), device=options.device)
+    config = postprocess_for(options, model)
     class_names = list(model.class_names)
     is_thing = np.asarray(model.thing_classes, bool)
 
@@ -233,7 +223,7 @@ def stream_predict(
             num = len(frames)
             if num == 0:
                 raise UserError("no frames to predict on")
-            keyframes = options.keyframe_indices or linspace_indices(num, options.keyframes)
+            keyframes = options.keyframe_indices or linspace_keyframes(num, options.keyframes)
             key_items = [_named(frames[i], i) for i in keyframes]
         if not key_items:
             raise UserError("no keyframes to predict on")

@@ -11,6 +11,7 @@ Images are always (B, N, 3, H, W) floats in [0, 1], H and W multiples of the pat
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -253,25 +254,20 @@ class Pano3D(nn.Module):
 
     # ----------------------------------------------------------------- prediction
     def predict(self, images, options=None, **kwargs):
-        """Images -> `Prediction` (labelled point cloud, cameras, label maps, query data).
+        """Deprecated: use `pano3d.predict(model, images, options=None, **kwargs)`.
 
-        images: a list of (H, W, 3) uint8 arrays, an (N, H, W, 3) uint8 array, file / folder / video
-        paths, or `InputFrames`. Keyword arguments set `PredictOptions` fields (keyframes,
-        render_chunk, resolution, device, precision, classes, ...).
+        Kept so that old code runs; the model package does not depend on inference otherwise.
         """
-        from dataclasses import replace
+        warnings.warn(
+            "Pano3D.predict is deprecated (the model no longer depends on inference); use "
+            "pano3d.predict(model, images, options=None, **kwargs)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        # deprecated shim: the model's only upward import (allow-listed in tests/test_import_graph.py)
+        from pano3d.inference.predictor import predict
 
-        from pano3d.inference.inputs import InputFrames, collect_inputs
-        from pano3d.inference.predictor import PredictOptions, Predictor
-
-        options = replace(options or PredictOptions(progress=False), **kwargs)
-        if isinstance(images, (str, Path)) or (
-            isinstance(images, (list, tuple)) and images and isinstance(images[0], (str, Path))
-        ):
-            images = collect_inputs([images] if isinstance(images, (str, Path)) else list(images))
-        elif not isinstance(images, InputFrames):
-            images = list(np.asarray(images)) if isinstance(images, np.ndarray) else list(images)
-        return Predictor(self, options).predict(images)
+        return predict(self, images, options, **kwargs)
 
     # ----------------------------------------------------------------- folders
     @classmethod

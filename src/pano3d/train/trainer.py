@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader
 
 from pano3d.config import save_config, to_dict
 from pano3d.errors import NonFiniteError, UserError
-from pano3d.train.autocast import resolve_precision
+from pano3d.runtime.precision import resolve_precision
 from pano3d.train.checkpoint import (
     TrainState,
     capture_rng_state,

@@ -24,15 +24,15 @@ import torch
 
 from pano3d.backbones.online.decoder import DecoderGroup
 from pano3d.backbones.online.head import postprocess_raw
+from pano3d.backbones.online.keyframes import linspace_keyframes
 from pano3d.backbones.online.memory import Memory
 from pano3d.backbones.online.model import OnlineBackbone
 from pano3d.geometry.cameras import camera_poses_from_pointmaps, estimate_focal
 
 
-def linspace_keyframes(num_images: int, num_mem_images: int) -> list[int]:
-    """Official 'linseq' keyframes: np.linspace(0, n-1, k, dtype=int) (k clamped to n)."""
-    k = max(1, min(num_mem_images, num_images))
-    return np.linspace(0, num_images - 1, k, dtype=int).tolist()
+def official_keyframes(num_images: int, num_mem_images: int) -> list[int]:
+    """Official 'linseq' keyframes: np.linspace(0, n-1, k, dtype=int) (k clamped to [1, n])."""
+    return linspace_keyframes(num_images, num_mem_images, rounding="floor")
 
 
 def memory_batches(num_keyframes: int, init_num_images: int = 2, batch_num_views: int = 1) -> list[int]:
@@ -200,7 +200,7 @@ def reconstruct_offline(
     n = len(images)
     if n == 0:
         raise ValueError("no images to reconstruct")
-    keyframes = linspace_keyframes(n, num_mem_images)
+    keyframes = official_keyframes(n, num_mem_images)
     rest = sorted(set(range(n)) - set(keyframes))
     order = keyframes + rest
     encoded = encode_views(backbone, [images[i] for i in order], normalized, max_batch)

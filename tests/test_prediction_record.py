@@ -1,15 +1,17 @@
 import numpy as np
 import pytest
 
+import pano3d.prediction as pano3d_prediction
 from export_support import FRAMES, HEIGHT, WIDTH, make_prediction
 from pano3d.errors import UserError
-from pano3d.inference.prediction import Prediction
+from pano3d.export.writer import write_outputs
+from pano3d.prediction import Prediction
 
 
 def test_save_load_round_trip(tmp_path):
     pred = make_prediction()
     pred.depth = np.linspace(0.5, 4.0, pred.confidence.size, dtype=np.float32).reshape(pred.confidence.shape)
-    pred.save(tmp_path / "out")
+    write_outputs(pred, tmp_path / "out")
     loaded = Prediction.load(tmp_path / "out")
     for name in (
         "images",
@@ -78,7 +80,7 @@ def test_predictions_npz_is_read_by_the_evaluation_code(tmp_path):
     from pano3d.eval.scene import SceneGroundTruth
 
     pred = make_prediction()
-    pred.save(tmp_path / "out")
+    write_outputs(pred, tmp_path / "out")
     depth = np.einsum("nij,nhwj->nhwi", np.linalg.inv(pred.camera_poses)[:, :3, :3], pred.points)[..., 2]
     depth += np.linalg.inv(pred.camera_poses)[:, None, None, 2, 3]
     gt = SceneGroundTruth(
@@ -99,3 +101,24 @@ def test_predictions_npz_is_read_by_the_evaluation_code(tmp_path):
     np.testing.assert_array_equal(scene_pred.instance, pred.instance)
     np.testing.assert_allclose(scene_pred.depth, depth, rtol=1e-4)
     assert scene_pred.mask_probs.shape == pred.query_mask_logits.shape
+
+
+def test_deprecated_save_warns_and_writes_the_same_outputs(tmp_path):
+    pred = make_prediction()
+    with pytest.warns(DeprecationWarning, match="write_outputs"):
+        pred.save(tmp_path / "old")
+    write_outputs(pred, tmp_path / "new")
+    old = (tmp_path / "old" / "predictions.npz").read_bytes()
+    assert old == (tmp_path / "new" / "predictions.npz").read_bytes()
+
+
+def test_old_import_path_is_the_same_record():
+    from pano3d.inference import prediction as old_path
+
+    assert old_path.Prediction is Prediction and old_path.Segment is pano3d_prediction.Segment
+
+
+def test_min_confidence_has_one_fallback_rule():
+    assert pano3d_prediction.resolve_min_confidence(2.0, 1.0) == 2.0
+    assert pano3d_prediction.resolve_min_confidence(None, 1.0) == 1.0
+    assert pano3d_prediction.resolve_min_confidence(None, None) == pano3d_prediction.DEFAULT_MIN_CONFIDENCE

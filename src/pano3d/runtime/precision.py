@@ -59,5 +59,5 @@ def resolve_precision(requested: Literal["auto", "bf16", "fp32"], device: torch.
     if probe_bf16(device):
         return Precision(device.type, torch.bfloat16)
     if requested == "bf16":
-        warnings.warn(f"bf16 autocast is not supported on {device}; training in fp32", stacklevel=2)
+        warnings.warn(f"bf16 autocast is not supported on {device}; using fp32", stacklevel=2)
     return Precision(device.type, None)

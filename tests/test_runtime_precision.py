@@ -3,8 +3,8 @@ import contextlib
 import pytest
 import torch
 
-from pano3d.train import autocast as autocast_module
-from pano3d.train.autocast import probe_bf16, resolve_precision
+from pano3d.runtime import precision as autocast_module
+from pano3d.runtime.precision import probe_bf16, resolve_precision
 
 CPU = torch.device("cpu")
 

@@ -1,0 +1,139 @@
+"""Evaluation of a dataset: scenes -> predictions (files or a model) -> protocol statistics -> report.
+
+`evaluate_dataset(EvalRun(...))` is what `pano3d eval --data` and `pano3d demo` call. Predictions
+come either from `<pred>/<scene>/predictions.npz` files or from `ModelPredictions`, which runs a
+model on each scene's `color/` frames (one `Predictor` per run, no module-level cache).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from pano3d.errors import UserError
+from pano3d.eval import protocols as P
+from pano3d.eval.dataset_io import (
+    PREDICTION_FILE,
+    list_scenes,
+    prediction_from_arrays,
+    read_prediction,
+    read_scene,
+)
+from pano3d.eval.report import build_report
+from pano3d.eval.scene import FrameSelection, select_frames
+from pano3d.inference.inputs import collect_inputs
+from pano3d.inference.predictor import PredictOptions, Predictor
+from pano3d.model import Pano3D
+
+PROTOCOLS = ("unite", "iggt", "pq")
+
+
+class ModelPredictions:
+    """scene folder -> the arrays of its `predictions.npz`, predicted from its `color/` frames.
+
+    `model`: a `Pano3D`, or a model name / folder (loaded once, on first use).
+    """
+
+    def __init__(self, model, options: PredictOptions | None = None) -> None:
+        self._model = model
+        self._options = options or PredictOptions(progress=False)
+        self._predictor: Predictor | None = None
+
+    def __call__(self, scene_dir: Path) -> dict[str, np.ndarray]:
+        if self._predictor is None:
+            model = self._model
+            if isinstance(model, (str, Path)):
+                model = Pano3D.from_pretrained(model)
+            self._predictor = Predictor(model, self._options)
+        color = Path(scene_dir) / "color"
+        if not color.is_dir():
+            raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")
+        return self._predictor.predict(collect_inputs([color])).to_npz_arrays()
+
+
+def predict_for_eval(model, scene_dir, options: PredictOptions | None = None) -> dict[str, np.ndarray]:
+    """Predict on the `color/` frames of a scene folder -> the arrays of a `predictions.npz`."""
+    return ModelPredictions(model, options)(Path(scene_dir))
+
+
+@dataclass
+class EvalRun:
+    """One evaluation: `data` (a GT scene folder or a folder of them) against either `pred`
+    (a folder of `<scene>/predictions.npz`) or `predict` (scene folder -> npz arrays, e.g.
+    `ModelPredictions`). `shard` = (index, count) keeps scenes index, index + count, ... of the
+    sorted list. `frames` / `frame_count`: the frame subset scored (`select_frames`)."""
+
+    data: Path
+    pred: Path | None = None
+    predict: Callable[[Path], dict] | None = None
+    protocols: tuple[str, ...] = PROTOCOLS
+    classes: str | None = None
+    frames: FrameSelection = "all"
+    frame_count: int = 20
+    shard: tuple[int, int] | None = None
+    unite: P.UniteOptions = field(default_factory=P.UniteOptions)
+    iggt: P.IggtOptions = field(default_factory=P.IggtOptions)
+    progress: bool = True
+
+    def validate(self) -> None:
+        if (self.pred is None) == (self.predict is None):
+            raise UserError("evaluation needs exactly one of prediction files (--pred) or a model (--model)")
+        if self.frame_count < 1:
+            raise UserError("--frame-count must be >= 1")
+        unknown = set(self.protocols) - set(PROTOCOLS)
+        if unknown or not self.protocols:
+            raise UserError(f"protocols must be among {PROTOCOLS}, got {self.protocols}")
+
+
+def _scene_stats(run: EvalRun, gt, pred, frames) -> dict:
+    keep = select_frames(len(frames), run.frames, run.frame_count)
+    gt_sub, pred_sub = gt.subset(np.asarray(frames)[keep]), pred.subset(keep)
+    stats = {}
+    for protocol in run.protocols:
+        try:
+            if protocol == "unite":
+                stats["unite"] = P.unite_scene(gt_sub, pred_sub, run.unite)
+            elif protocol == "iggt":
+                stats["iggt"] = P.iggt_scene(gt_sub, pred_sub, run.iggt)
+            else:
+                stats["pq"] = P.pq_scene(gt_sub, pred_sub)
+        except ValueError as exc:
+            raise UserError(f"scene {gt.name}, protocol {protocol}: {exc}") from None
+    return stats
+
+
+def evaluate_dataset(run: EvalRun) -> dict:
+    """Score every scene of `run.data` with `run.protocols` -> the report (`pano3d.eval.report`)."""
+    run.validate()
+    scenes = list_scenes(run.data)
+    if run.shard:
+        scenes = scenes[run.shard[0] :: run.shard[1]]
+    classes = None
+    scene_stats: dict[str, dict] = {}
+    for scene_dir in tqdm(scenes, desc="eval", unit="scene", disable=not run.progress, file=sys.stderr):
+        gt = read_scene(scene_dir, run.classes)
+        scene_classes = {
+            "ids": list(gt.class_ids),
+            "names": list(gt.class_names),
+            "thing_ids": list(gt.thing_ids),
+        }
+        if classes is None:
+            classes = scene_classes
+        elif classes != scene_classes:
+            raise UserError(f"scene {gt.name} uses other classes than the first scene; pass --classes")
+        if run.predict is not None:
+            pred, frames = prediction_from_arrays(run.predict(scene_dir), gt, f"model output for {gt.name}")
+        else:
+            pred, frames = read_prediction(run.pred / gt.name / PREDICTION_FILE, gt)
+        scene_stats[gt.name] = _scene_stats(run, gt, pred, frames)
+    options = {"frames": run.frames, "frame_count": run.frame_count}
+    options.update(unite=vars(run.unite), iggt=vars(run.iggt))
+    report = build_report(scene_stats, run.protocols, classes or {}, options)
+    if run.shard:
+        report["shard"] = {"index": run.shard[0], "count": run.shard[1]}
+    return report
