@@ -21,7 +21,7 @@ def __getattr__(name: str):
         from pano3d.inference.predictor import predict
 
         return predict
-    if name == "save":
+    if name == "save":  # lazy for start-up time, like predict
         from pano3d.export.writer import write_outputs
 
         return write_outputs

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
 from pano3d.errors import UserError
+from pano3d.utils.atomic import atomic_write_text
 
 T = TypeVar("T")
 
@@ -202,8 +203,6 @@ def load_config(cls: type[T], path: str | Path) -> T:
 
 def save_config(cfg: Any, path: str | Path) -> None:
     """Write `cfg` as indented JSON (or YAML for .yaml/.yml), atomically."""
-    from pano3d.utils.atomic import atomic_write_text
-
     path = Path(path)
     data = to_dict(cfg)
     if path.suffix.lower() in (".yaml", ".yml"):

@@ -148,3 +148,7 @@ def mermaid(edges: dict[str, set[str]]) -> str:
         for dst in sorted(edges[src]):
             lines.append(f"    {src} --> {dst}")
     return "\n".join(lines)
+
+
+if __name__ == "__main__":  # print the package graph for docs/architecture.md
+    print(mermaid(package_edges(module_imports())))

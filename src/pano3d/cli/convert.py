@@ -10,6 +10,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+# start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
+# inside the functions that run it, so `pano3d --help` and the other verbs stay fast.
+
 HELP = "convert an official MUSt3R or Pi3 checkpoint into a pano3d model folder"
 
 

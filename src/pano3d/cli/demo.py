@@ -16,6 +16,9 @@ from pathlib import Path
 
 from pano3d.errors import UserError
 
+# start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
+# inside the functions that run it, so `pano3d --help` and the other verbs stay fast.
+
 HELP = "run the embedded default model on a held-out procedural scene and print its metrics"
 DEFAULT_MODEL = "pano3d-synth-small"
 # scene seeds of the demo: scene_seed(DEMO_SEED_BASE, i); training recipes use bases 0 (train)

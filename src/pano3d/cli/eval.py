@@ -15,6 +15,9 @@ from pathlib import Path
 
 from pano3d.errors import UserError
 
+# start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
+# inside the functions that run it, so `pano3d --help` and the other verbs stay fast.
+
 HELP = "evaluate predictions (UNITE / IGGT / PQ protocols, ScanNet benchmark drop-in, shard merge)"
 DROP_IN_MODES = ("scannet-instance", "scannet-semantic")
 
@@ -103,7 +106,6 @@ def _run_drop_in(args: argparse.Namespace) -> int:
 
 
 def _run_protocols(args: argparse.Namespace) -> int:
-    # function-level imports (here and in the other verbs) keep `pano3d --help` fast
     from pano3d.eval import protocols as P
     from pano3d.eval.report import format_table
     from pano3d.eval.run import PROTOCOLS, EvalRun, ModelPredictions, evaluate_dataset

@@ -9,6 +9,9 @@ from pathlib import Path
 
 from pano3d.errors import UserError
 
+# start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
+# inside the functions that run it, so `pano3d --help` and the other verbs stay fast.
+
 HELP = "reconstruct and segment images, a folder or a video into OUT/ (point cloud, labels, viewer)"
 DEFAULT_MODEL = "pano3d-synth-small"
 

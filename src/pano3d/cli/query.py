@@ -7,6 +7,9 @@ import sys
 
 from pano3d.errors import UserError
 
+# start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
+# inside the functions that run it, so `pano3d --help` and the other verbs stay fast.
+
 HELP = "open-vocabulary queries on a 'pano3d predict' output: 2D relevance maps and 3D relevance"
 
 

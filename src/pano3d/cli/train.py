@@ -9,6 +9,9 @@ import argparse
 import os
 import sys
 
+# start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
+# inside the functions that run it, so `pano3d --help` and the other verbs stay fast.
+
 HELP = "train a model from a YAML recipe (resumable; torchrun for several processes)"
 
 

@@ -31,6 +31,7 @@ import numpy as np
 from PIL import Image
 
 from pano3d.classes import load_class_set
+from pano3d.classes.class_set import BUILTIN_NAMES
 from pano3d.errors import UserError
 from pano3d.eval.scene import SceneGroundTruth, ScenePrediction, nearest_resize
 
@@ -100,8 +101,6 @@ def _class_info(scene_dir: Path, classes_override: str | None):
     if not isinstance(meta, dict):
         raise UserError(f"{meta_path}: expected a JSON object with 'class_names' or 'class_set'")
     if "class_set" in meta:
-        from pano3d.classes.class_set import BUILTIN_NAMES
-
         # only built-in names: a file path in a dataset's meta.json could point anywhere on disk
         if str(meta["class_set"]).lower() not in BUILTIN_NAMES:
             raise UserError(

@@ -23,7 +23,7 @@ from pano3d.export.names import frame_file_stems
 from pano3d.export.ply import write_ply
 from pano3d.export.pointcloud import PointCloud, point_cloud, subsample, voxel_downsample
 from pano3d.export.segments import coco_panoptic_document, segments_document, segments_for_cloud, write_json
-from pano3d.prediction import NPZ_NAME, Prediction
+from pano3d.prediction import NPZ_NAME, Prediction, resolve_min_confidence
 from pano3d.utils.atomic import atomic_dir, atomic_write_text, check_replaceable_dir
 
 
@@ -62,7 +62,8 @@ class ExportOptions:
 
 
 def min_confidence(prediction: Prediction, options: ExportOptions) -> float:
-    return prediction.min_confidence if options.min_confidence is None else options.min_confidence
+    """The export threshold: `resolve_min_confidence(options', prediction's)`."""
+    return resolve_min_confidence(options.min_confidence, prediction.min_confidence)
 
 
 def exported_point_cloud(prediction: Prediction, options: ExportOptions) -> PointCloud:

@@ -20,6 +20,7 @@ import torch
 from tqdm import tqdm
 
 from pano3d.backbones.online.keyframes import linspace_keyframes
+from pano3d.classes import load_class_set
 from pano3d.errors import UserError
 from pano3d.geometry.cameras import (
     camera_poses_from_pointmaps,
@@ -33,6 +34,7 @@ from pano3d.inference.resize import all_to_all_target_size, online_target_size, 
 from pano3d.layers.onednn_linear import onednn_inference
 from pano3d.prediction import Prediction, resolve_min_confidence
 from pano3d.runtime.precision import resolve_precision
+from pano3d.text.cache import embed_texts
 
 Precision = Literal["auto", "fp32", "bf16"]
 
@@ -117,9 +119,6 @@ class Predictor:
 
     # ------------------------------------------------------------------ classes
     def _swap_classes(self, spec: str) -> None:
-        from pano3d.classes import load_class_set
-        from pano3d.text.cache import embed_texts
-
         class_set = load_class_set(spec)
         encoder = self.model.config.head.text_encoder
         if not encoder:

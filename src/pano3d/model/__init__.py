@@ -3,12 +3,11 @@
 from pano3d.model.config import PRESET_NAMES, Pano3DConfig, pano3d_preset
 from pano3d.model.io import (
     available_model_names,
-    load_pano3d,
     read_provenance,
     resolve_model_path,
     save_pano3d,
 )
-from pano3d.model.pano3d import Pano3D, Pano3DOutput, build_backbone
+from pano3d.model.pano3d import Pano3D, Pano3DOutput, build_backbone, load_pano3d
 
 __all__ = [
     "PRESET_NAMES",

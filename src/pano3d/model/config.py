@@ -15,6 +15,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from pano3d.backbones.all_to_all.config import AllToAllBackboneConfig, all_to_all_preset
+from pano3d.backbones.online.config import OnlineBackboneConfig, online_preset
 from pano3d.config import from_dict, to_dict
 from pano3d.errors import UserError
 from pano3d.heads.config import HeadConfig
@@ -48,10 +50,7 @@ class Pano3DConfig:
 
     def typed_backbone_config(self):
         """-> OnlineBackboneConfig | AllToAllBackboneConfig built (and validated) from `backbone_config`."""
-        if self.backbone == "online":
-            from pano3d.backbones.online.config import OnlineBackboneConfig as config_class
-        else:
-            from pano3d.backbones.all_to_all.config import AllToAllBackboneConfig as config_class
+        config_class = OnlineBackboneConfig if self.backbone == "online" else AllToAllBackboneConfig
         return from_dict(config_class, dict(self.backbone_config), prefix="backbone_config")
 
     def feature_dims(self) -> tuple[int, int]:
@@ -70,11 +69,7 @@ class Pano3DConfig:
 
 def _backbone_dict(kind: str, preset: str) -> dict[str, Any]:
     if kind == "online":
-        from pano3d.backbones.online.config import online_preset
-
         return to_dict(online_preset(preset))
-    from pano3d.backbones.all_to_all.config import all_to_all_preset
-
     return to_dict(all_to_all_preset(preset))
 
 

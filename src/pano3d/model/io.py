@@ -6,21 +6,25 @@ A Pano3D folder is a backbone folder (see `pano3d.backbones.io`) with architectu
                             "config": <Pano3DConfig as a mapping>}
     OUT/model.safetensors  keys backbone.* and head.*
 
-`load_pano3d` also accepts a backbone-only folder (architecture "must3r" / "pi3"; the head is
-freshly initialised) and a shipped model name, resolved to the package folder
-`pano3d/weights/<name>/`.
+`Pano3D.from_pretrained` (= `pano3d.model.load_pano3d`) also accepts a backbone-only folder
+(architecture "must3r" / "pi3"; the head is freshly initialised) and a shipped model name,
+resolved to the package folder `pano3d/weights/<name>/`. This module reads and writes folders;
+it does not import `Pano3D` (the model builds itself from `read_pano3d_folder`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 from importlib import resources
 from pathlib import Path
 
 import torch
+from torch import nn
 
 from pano3d.backbones.io import (
+    CONFIG_FILE,
     load_backbone_folder,
     load_state_strict,
     read_backbone_config,
@@ -30,7 +34,6 @@ from pano3d.config import from_dict, to_dict
 from pano3d.errors import UserError
 from pano3d.heads.config import HeadConfig
 from pano3d.model.config import ARCHITECTURE_OF_BACKBONE, BACKBONE_OF_ARCHITECTURE, Pano3DConfig
-from pano3d.model.pano3d import Pano3D, build_backbone
 
 logger = logging.getLogger(__name__)
 
@@ -65,25 +68,22 @@ def resolve_model_path(path_or_name: str | Path) -> Path:
     )
 
 
-def load_pano3d(
-    path_or_name: str | Path, device: str | torch.device = "cpu", head: HeadConfig | None = None
-) -> Pano3D:
-    """Load a Pano3D model from a folder or a shipped name.
+def read_pano3d_folder(
+    path_or_name: str | Path, head: HeadConfig | None = None
+) -> tuple[Path, Pano3DConfig, dict[str, torch.Tensor], bool]:
+    """A model folder or shipped name -> (folder, its `Pano3DConfig`, float32 state dict,
+    backbone_only). A backbone-only folder gets `head` (default `HeadConfig()`, freshly
+    initialised: a warning says so) and its state holds backbone keys only.
 
-    head: head config for a backbone-only folder (default `HeadConfig()`); ignored for a Pano3D folder.
-    Raises `UserError` for unknown names, malformed folders, corrupt weights, or missing /
-    unexpected / mis-shaped keys.
+    Raises `UserError` for unknown names, malformed folders, corrupt weights or an architecture
+    that is not a Pano3D model. `Pano3D.from_pretrained` builds the model from it.
     """
     path = resolve_model_path(path_or_name)
     architecture, config_dict, state = load_backbone_folder(path)
     # weights may be stored in half precision to keep folders small; the model computes in fp32
     state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
     if architecture == ARCHITECTURE:
-        config = from_dict(Pano3DConfig, config_dict, prefix="config")
-        with torch.device("meta"):  # no random init of weights that are overwritten anyway
-            model = Pano3D(config)
-        load_state_strict(model, state, where=f"model folder {path}", assign=True)
-        return _checked_materialised(model, path).to(device)
+        return path, from_dict(Pano3DConfig, config_dict, prefix="config"), state, False
     if architecture in BACKBONE_OF_ARCHITECTURE:
         config = Pano3DConfig(
             backbone=BACKBONE_OF_ARCHITECTURE[architecture],
@@ -92,35 +92,32 @@ def load_pano3d(
             if head is not None
             else HeadConfig(),
         )
-        with torch.device("meta"):
-            backbone = build_backbone(config)
-        load_state_strict(backbone, state, where=f"model folder {path}", assign=True)
-        model = _checked_materialised(Pano3D(config, backbone=backbone), path)
         logger.warning(
             "%s holds only a %s backbone: the segmentation head is freshly initialised (untrained)",
             path,
             architecture,
         )
-        return model.to(device)
+        return path, config, state, True
     allowed = ", ".join([ARCHITECTURE, *BACKBONE_OF_ARCHITECTURE])
     raise UserError(f"{path}: architecture {architecture!r} is not a Pano3D model; allowed: {allowed}")
 
 
-def _checked_materialised(model: Pano3D, path: Path) -> Pano3D:
-    """Every parameter and buffer must have come from the file (none left on the meta device)."""
-    left = [name for name, t in [*model.named_parameters(), *model.named_buffers()] if t.is_meta]
+def load_state_into(module: nn.Module, state: dict[str, torch.Tensor], path: Path) -> None:
+    """Strict load (assigning tensors) into a module built on the meta device; every parameter
+    and buffer must come from the file (none left on the meta device)."""
+    load_state_strict(module, state, where=f"model folder {path}", assign=True)
+    left = [name for name, t in [*module.named_parameters(), *module.named_buffers()] if t.is_meta]
     if left:
         raise RuntimeError(f"loading {path} left tensors without values: {', '.join(left[:8])}")
-    return model
 
 
 def save_pano3d(
-    model: Pano3D,
+    model: nn.Module,
     path: str | Path,
     dtype: torch.dtype | None = None,
     provenance: dict | None = None,
 ) -> Path:
-    """Write a Pano3D folder atomically (the folder appears whole or not at all).
+    """Write a Pano3D folder (`model`: a `Pano3D`) atomically (the folder appears whole or not at all).
 
     dtype: store floating-point weights in this dtype (e.g. torch.bfloat16 halves the folder;
     `load_pano3d` computes in float32 either way). provenance: see `save_backbone_folder`.
@@ -135,16 +132,12 @@ def save_pano3d(
 
 def read_provenance(path_or_name: str | Path) -> dict:
     """The "provenance" record of a model folder or shipped name ({} when it has none)."""
-    import json
-
-    from pano3d.backbones.io import CONFIG_FILE
-
     path = resolve_model_path(path_or_name)
     read_backbone_config(path)  # validates the folder
     return dict(json.loads((path / CONFIG_FILE).read_text(encoding="utf-8")).get("provenance", {}))
 
 
-def save_backbone_only(model: Pano3D, path: str | Path) -> Path:
-    """Write only the backbone, as a backbone folder ("must3r" / "pi3")."""
+def save_backbone_only(model: nn.Module, path: str | Path) -> Path:
+    """Write only the backbone of a `Pano3D`, as a backbone folder ("must3r" / "pi3")."""
     architecture = ARCHITECTURE_OF_BACKBONE[model.config.backbone]
     return save_backbone_folder(model.backbone, model.config.backbone_config, path, architecture=architecture)

@@ -21,12 +21,15 @@ import numpy as np
 import torch
 from torch import nn
 
+from pano3d.backbones.all_to_all import AllToAllBackbone
 from pano3d.backbones.base import GeometryOutput
+from pano3d.backbones.online import OnlineBackbone
 from pano3d.errors import UserError
 from pano3d.heads.class_head import TextClassHead
 from pano3d.heads.head import Pano3DHead
 from pano3d.heads.mask_decoder import SegmentationOutput
 from pano3d.model.config import Pano3DConfig
+from pano3d.model.io import load_state_into, read_pano3d_folder, save_pano3d
 
 
 @dataclass
@@ -39,11 +42,7 @@ def build_backbone(config: Pano3DConfig) -> nn.Module:
     """The backbone module named by `config.backbone`, sized by `config.backbone_config`."""
     backbone_config = config.typed_backbone_config()
     if config.backbone == "online":
-        from pano3d.backbones.online import OnlineBackbone
-
         return OnlineBackbone(backbone_config)
-    from pano3d.backbones.all_to_all import AllToAllBackbone
-
     return AllToAllBackbone(backbone_config)
 
 
@@ -274,17 +273,29 @@ class Pano3D(nn.Module):
     def from_pretrained(
         cls, path_or_name: str | Path, device: str | torch.device = "cpu", head: Any = None
     ) -> Pano3D:
-        """Load a Pano3D folder, a backbone-only folder (fresh head from `head` or defaults) or a
-        shipped model name. See `pano3d.model.io.load_pano3d`."""
-        from pano3d.model.io import load_pano3d
-
-        return load_pano3d(path_or_name, device=device, head=head)
+        """Load a Pano3D folder, a backbone-only folder (fresh head from `head`, a `HeadConfig`, or
+        defaults) or a shipped model name (`pano3d.model.io.read_pano3d_folder`)."""
+        path, config, state, backbone_only = read_pano3d_folder(path_or_name, head)
+        with torch.device("meta"):  # no random init of weights that are overwritten anyway
+            backbone = build_backbone(config) if backbone_only else None
+            model = None if backbone_only else cls(config)
+        if backbone_only:
+            load_state_into(backbone, state, path)
+            return cls(config, backbone=backbone).to(device)
+        load_state_into(model, state, path)
+        return model.to(device)
 
     def save_pretrained(
         self, path: str | Path, dtype: torch.dtype | None = None, provenance: dict | None = None
     ) -> Path:
         """Write `path/config.json` + `path/model.safetensors` atomically; `dtype` (e.g.
         torch.bfloat16) stores the weights smaller, `provenance` records how they were made."""
-        from pano3d.model.io import save_pano3d
-
         return save_pano3d(self, path, dtype=dtype, provenance=provenance)
+
+
+def load_pano3d(
+    path_or_name: str | Path, device: str | torch.device = "cpu", head: Any = None
+) -> Pano3D:
+    """`Pano3D.from_pretrained(path_or_name, device, head)`: raises `UserError` for unknown names,
+    malformed folders, corrupt weights, or missing / unexpected / mis-shaped keys."""
+    return Pano3D.from_pretrained(path_or_name, device=device, head=head)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
+from pano3d.errors import UserError
+
 
 @dataclass
 class DistContext:
@@ -62,8 +64,6 @@ def resolve_device(requested: str, local_rank: int) -> torch.device:
     if requested == "auto":
         requested = "cuda" if torch.cuda.is_available() else "cpu"
     if requested.startswith("cuda"):
-        from pano3d.errors import UserError
-
         if not torch.cuda.is_available():
             raise UserError(f"device {requested!r} requested but CUDA is not available; use --device cpu")
         return torch.device(requested if ":" in requested else f"cuda:{local_rank}")

@@ -25,10 +25,14 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from pano3d.classes import load_class_set
 from pano3d.config import from_dict, to_dict
 from pano3d.data.dataset import SequenceDataset, collate
-from pano3d.data.real import RealDataConfig
+from pano3d.data.reader import list_scene_folders
+from pano3d.data.real import RealDataConfig, build_real_dataset
 from pano3d.data.sampler import SequenceSamplerConfig
+from pano3d.data.synth.classes import CLASS_NAMES, THING_CLASSES
+from pano3d.data.synth.writer import generate_dataset
 from pano3d.data.transforms import TransformConfig
 from pano3d.errors import UserError
 from pano3d.losses import (
@@ -46,6 +50,8 @@ from pano3d.losses import (
 )
 from pano3d.model import Pano3D
 from pano3d.model.config import Pano3DConfig, pano3d_preset
+from pano3d.model.io import resolve_model_path
+from pano3d.text.cache import embed_texts
 from pano3d.train.optim import ParamGroupSpec, group_by_prefix
 from pano3d.train.task import Split, StepOutput
 
@@ -99,8 +105,6 @@ class Pano3DTaskConfig:
 
     def validate(self) -> None:
         if self.init_from and not Path(self.init_from).exists():
-            from pano3d.model.io import resolve_model_path
-
             resolve_model_path(self.init_from)
 
 
@@ -157,8 +161,6 @@ class Pano3DTask:
         return from_dict(Pano3DConfig, _merge(base, self.config.model_overrides))
 
     def build_model(self) -> nn.Module:
-        from pano3d.text.cache import embed_texts
-
         cfg = self.model_config()
         names, things = self._classes()
         cfg.head.num_classes = len(names)
@@ -205,15 +207,11 @@ class Pano3DTask:
         """The class list of the training data: the procedural classes, or the real dataset's set."""
         if self._class_names is None:
             if self.config.real_data is not None:
-                from pano3d.classes import load_class_set
-
                 class_set = load_class_set(
                     _REAL_CLASS_SETS[self.config.real_data.dataset](self.config.real_data)
                 )
                 self._class_names, self._thing = list(class_set.names), list(class_set.thing_mask)
             else:
-                from pano3d.data.synth.classes import CLASS_NAMES, THING_CLASSES
-
                 self._class_names, self._thing = list(CLASS_NAMES), list(THING_CLASSES)
         return self._class_names, self._thing
 
@@ -236,13 +234,9 @@ class Pano3DTask:
 
     # ------------------------------------------------------------------ data
     def _ensure_scenes(self, data: SynthDataConfig) -> Path:
-        from pano3d.data.reader import list_scene_folders
-
         root = Path(data.root)
         existing = list_scene_folders(root) if root.is_dir() else []
         if len(existing) < data.scenes:
-            from pano3d.data.synth.writer import generate_dataset
-
             generate_dataset(
                 root,
                 scenes=data.scenes,
@@ -256,8 +250,6 @@ class Pano3DTask:
     def build_dataset(self, split: Split) -> Dataset:
         real = self.config.real_data if split == "train" else self.config.real_val_data
         if real is not None:
-            from pano3d.data.real import build_real_dataset
-
             return build_real_dataset(real)
         if split == "val" and self.config.real_data is not None:
             raise UserError("task.options.real_val_data is needed to evaluate a run on real data")

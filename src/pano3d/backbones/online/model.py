@@ -21,11 +21,13 @@ import torch
 from torch import nn
 
 from pano3d.backbones.base import EncoderOutput, GeometryOutput
+from pano3d.backbones.io import load_backbone_folder, load_state_strict, save_backbone_folder
 from pano3d.backbones.online.config import OnlineBackboneConfig
 from pano3d.backbones.online.decoder import DecoderGroup, DecoderOutput, MemoryDecoder
 from pano3d.backbones.online.encoder import CroCoEncoder
 from pano3d.backbones.online.head import postprocess_raw
 from pano3d.backbones.online.memory import Memory
+from pano3d.config import from_dict
 from pano3d.geometry.cameras import camera_poses_from_pointmaps
 from pano3d.layers.rope2d import RoPE2D
 
@@ -176,9 +178,6 @@ def _group(enc: EncoderOutput) -> DecoderGroup:
 
 def load_online_backbone(path: str | Path, device: str | torch.device = "cpu") -> OnlineBackbone:
     """Build an `OnlineBackbone` from a model folder written by `save_online_backbone` / `pano3d convert`."""
-    from pano3d.backbones.io import load_backbone_folder, load_state_strict
-    from pano3d.config import from_dict
-
     _, config_dict, state = load_backbone_folder(path, device=device, expected_architecture=ARCHITECTURE)
     config = from_dict(OnlineBackboneConfig, config_dict, prefix="config")
     with torch.device("meta"):
@@ -189,6 +188,4 @@ def load_online_backbone(path: str | Path, device: str | torch.device = "cpu") -
 
 def save_online_backbone(model: OnlineBackbone, path: str | Path) -> Path:
     """Write `model` as a model folder (config.json + model.safetensors), atomically."""
-    from pano3d.backbones.io import save_backbone_folder
-
     return save_backbone_folder(model, model.config, path, ARCHITECTURE)
