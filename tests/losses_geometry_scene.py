@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from pano3d.losses.gt_geometry import depth_to_local_points, points_in_view_frame
+from pano3d.geometry.transforms import depth_to_local_points, points_in_view_frame
 
 
 def random_rotation(generator: torch.Generator, count: int) -> torch.Tensor:

@@ -9,7 +9,8 @@ from pano3d.errors import UserError
 from pano3d.eval.dataset_io import read_prediction, read_scene
 from pano3d.eval.protocols import IggtOptions, UniteOptions, iggt_scene, pq_scene, unite_scene
 from pano3d.eval.report import build_report
-from pano3d.eval.scene import ScenePrediction, lift_depth
+from pano3d.eval.scene import ScenePrediction
+from pano3d.geometry.arrays import lift_depth
 from test_eval_protocols import make_plane_scene, perfect_prediction
 
 

@@ -10,8 +10,9 @@ from pano3d.eval.protocols import (
     pq_scene,
     unite_scene,
 )
-from pano3d.eval.scene import SceneGroundTruth, ScenePrediction, lift_depth, select_frames
+from pano3d.eval.scene import SceneGroundTruth, ScenePrediction, select_frames
 from pano3d.eval.semantic import semantic_metrics
+from pano3d.geometry.arrays import lift_depth
 
 CLASS_NAMES = ("wall", "floor", "chair", "table")
 THING_IDS = (2, 3)

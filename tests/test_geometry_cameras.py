@@ -16,9 +16,9 @@ from pano3d.geometry.cameras import (
     pose_matrix,
     project_points,
     rigid_registration,
-    transform_points,
     unproject_depth,
 )
+from pano3d.geometry.transforms import transform_points
 
 FIXTURES = Path(__file__).parent / "fixtures" / "must3r"
 

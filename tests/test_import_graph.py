@@ -79,7 +79,9 @@ def test_function_level_imports_only_in_the_cli_and_commented(graph):
                 continue
             wrong.append(f"{module}:{line} imports {target} inside a function")
         if in_cli and imports.lazy and START_UP_COMMENT not in imports.path.read_text():
-            wrong.append(f"{module}: function-level imports without a comment saying why ({START_UP_COMMENT})")
+            wrong.append(
+                f"{module}: function-level imports without a comment saying why ({START_UP_COMMENT})"
+            )
     assert not wrong, "\n".join(wrong)
 
 

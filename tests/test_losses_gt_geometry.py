@@ -5,14 +5,13 @@ from __future__ import annotations
 import torch
 
 from losses_geometry_scene import random_poses
-from pano3d.losses.gt_geometry import (
-    average_distance,
+from pano3d.geometry.transforms import (
     depth_to_local_points,
-    log_norm,
     points_in_view_frame,
     se3_inverse,
     transform_points,
 )
+from pano3d.losses.gt_geometry import average_distance, log_norm
 
 
 def test_unprojection_of_known_pixels():

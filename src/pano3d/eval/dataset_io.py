@@ -33,7 +33,8 @@ from PIL import Image
 from pano3d.classes import load_class_set
 from pano3d.classes.class_set import BUILTIN_NAMES
 from pano3d.errors import UserError
-from pano3d.eval.scene import SceneGroundTruth, ScenePrediction, nearest_resize
+from pano3d.eval.scene import SceneGroundTruth, ScenePrediction
+from pano3d.geometry.arrays import nearest_resize
 
 PREDICTION_FILE = "predictions.npz"
 

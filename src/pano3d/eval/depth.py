@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pano3d.geometry.arrays import nearest_resize
+
 INLIER_THRESHOLD = 1.03
 CLIP_RANGE = (0.1, 100.0)
 
@@ -36,14 +38,6 @@ class DepthMetrics:
     scales: np.ndarray  # (N,) scale applied to each frame
 
 
-def _resize_nearest(pred: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Nearest-neighbour resize of (h, w) to (H, W) (pixel-centre sampling, no anti-aliasing)."""
-    h, w = pred.shape
-    rows = np.minimum(((np.arange(shape[0]) + 0.5) * h / shape[0]).astype(np.int64), h - 1)
-    cols = np.minimum(((np.arange(shape[1]) + 0.5) * w / shape[1]).astype(np.int64), w - 1)
-    return pred[rows[:, None], cols[None, :]]
-
-
 def _prepare(
     gt: np.ndarray, pred: np.ndarray, gt_percentile_cut: float | None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -53,7 +47,7 @@ def _prepare(
     if gt.shape[0] != pred.shape[0]:
         raise ValueError(f"{gt.shape[0]} GT frames but {pred.shape[0]} predicted frames")
     if pred.shape[1:] != gt.shape[1:]:
-        pred = np.stack([_resize_nearest(p, gt.shape[1:]) for p in pred])
+        pred = np.stack([nearest_resize(p, gt.shape[1:]) for p in pred])
     gt = np.where(np.isfinite(gt) & (gt > 0), gt, 0.0)
     if gt_percentile_cut is not None:
         for frame in gt:

@@ -32,16 +32,11 @@ from scipy.spatial import cKDTree
 from pano3d.eval.depth import multi_view_depth_metrics, per_view_depth_metrics
 from pano3d.eval.instance_ap import InstanceEvalSpec, match_scene
 from pano3d.eval.panoptic_quality import scene_panoptic_quality
-from pano3d.eval.scene import (
-    SceneGroundTruth,
-    ScenePrediction,
-    depth_at_resolution,
-    lift_depth,
-    nearest_resize,
-)
+from pano3d.eval.scene import SceneGroundTruth, ScenePrediction, depth_at_resolution
 from pano3d.eval.semantic import confusion_matrix, labels_to_index
 from pano3d.eval.voxel import unique_rows, voxel_counts
 from pano3d.geometry.alignment import umeyama_alignment
+from pano3d.geometry.arrays import lift_depth, nearest_resize
 
 UNLABELLED = np.iinfo(np.int64).min  # vertex label outside every class set: counted in the "unknown" column
 
@@ -67,18 +62,12 @@ class IggtOptions:
     gt_percentile_cut: float | None = None
 
 
-def _lift_finite(depth: np.ndarray, intrinsics: np.ndarray, poses: np.ndarray) -> np.ndarray:
-    """World points (N, h, w, 3); non-finite where the depth or the pose is not finite."""
-    with np.errstate(invalid="ignore"):
-        return lift_depth(np.asarray(depth, np.float64), intrinsics, np.asarray(poses, np.float64))
-
-
 class _LiftedPixels:
     """GT-depth lifting of an (h, w) grid, voxel grouping and kNN interpolation weights to the mesh."""
 
     def __init__(self, gt: SceneGroundTruth, size: tuple[int, int], voxel: float | None, k: int, max_dist):
         depth, intrinsics = depth_at_resolution(gt, size)
-        all_points = _lift_finite(depth, intrinsics, gt.poses)
+        all_points = lift_depth(depth, intrinsics, gt.poses)
         # invalid depth, or a frame without a valid pose (ScanNet marks those with -inf)
         self.valid = (depth > 0) & np.isfinite(all_points).all(axis=-1)  # (N, h, w)
         points = all_points[self.valid]  # (M, 3)
@@ -246,7 +235,7 @@ def aligned_points(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOption
     if not opts.align:
         return points, {"scale": 1.0, "degenerate": False}
     depth, intrinsics = depth_at_resolution(gt, points.shape[1:3])
-    gt_points = _lift_finite(depth, intrinsics, gt.poses)
+    gt_points = lift_depth(depth, intrinsics, gt.poses)
     usable = (depth > 0) & np.isfinite(gt_points).all(axis=-1) & np.isfinite(points).all(axis=-1)
     source, target = points[usable], gt_points[usable]
     stride = max(1, int(np.ceil(len(source) / opts.max_align_points)))
@@ -272,7 +261,7 @@ def iggt_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOptions | 
         ).tolist()
     if semantic is not None and pred.points is not None:
         points, alignment = aligned_points(gt, pred, opts)
-        gt_points = _lift_finite(gt.depth, gt.intrinsics, gt.poses)
+        gt_points = lift_depth(gt.depth, gt.intrinsics, gt.poses)
         gt_valid = (gt.depth > 0) & np.isfinite(gt_points).all(axis=-1)
         sem = (
             semantic

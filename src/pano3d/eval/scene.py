@@ -13,6 +13,8 @@ from typing import Literal
 
 import numpy as np
 
+from pano3d.geometry.arrays import nearest_resize, scale_intrinsics
+
 FrameSelection = Literal["all", "linspace", "uniform200_first20"]
 
 
@@ -115,38 +117,6 @@ def select_frames(num_frames: int, mode: FrameSelection = "all", count: int = 20
         sampled = np.unique(np.round(np.linspace(0, num_frames - 1, min(200, num_frames))).astype(np.int64))
         return sampled[:count]
     raise ValueError(f"unknown frame selection {mode!r}; use all, linspace or uniform200_first20")
-
-
-def nearest_resize(values: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Nearest-neighbour resize of (N, h, w, ...) to (N, H, W, ...) by pixel-centre sampling."""
-    n, h, w = values.shape[:3]
-    rows = np.minimum(((np.arange(size[0]) + 0.5) * h / size[0]).astype(np.int64), h - 1)
-    cols = np.minimum(((np.arange(size[1]) + 0.5) * w / size[1]).astype(np.int64), w - 1)
-    return values[:, rows[:, None], cols[None, :]]
-
-
-def scale_intrinsics(
-    intrinsics: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]
-) -> np.ndarray:
-    """Intrinsics (N, 3, 3) for an image resized from (H, W) to (h, w), pixel centres kept aligned."""
-    k = np.array(intrinsics, np.float64, copy=True)
-    sy, sx = to_size[0] / from_size[0], to_size[1] / from_size[1]
-    k[:, 0, 0] *= sx
-    k[:, 0, 1] *= sx
-    k[:, 1, 1] *= sy
-    k[:, 0, 2] = (k[:, 0, 2] + 0.5) * sx - 0.5
-    k[:, 1, 2] = (k[:, 1, 2] + 0.5) * sy - 0.5
-    return k
-
-
-def lift_depth(depth: np.ndarray, intrinsics: np.ndarray, c2w: np.ndarray) -> np.ndarray:
-    """World points (N, H, W, 3) of every pixel of depth (N, H, W) (depth 0 gives the camera centre)."""
-    n, h, w = depth.shape
-    v, u = np.meshgrid(np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64), indexing="ij")
-    pixels = np.stack([u, v, np.ones_like(u)], axis=-1)  # (H, W, 3)
-    rays = np.einsum("nij,hwj->nhwi", np.linalg.inv(intrinsics), pixels)
-    camera_points = rays * np.asarray(depth, np.float64)[..., None]
-    return np.einsum("nij,nhwj->nhwi", c2w[:, :3, :3], camera_points) + c2w[:, None, None, :3, 3]
 
 
 def depth_at_resolution(gt: SceneGroundTruth, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:

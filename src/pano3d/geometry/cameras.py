@@ -1,4 +1,4 @@
-"""Pinhole cameras from pointmaps, and the small transforms other code needs (torch, batched).
+"""Pinhole cameras from pointmaps (torch, batched); rigid transforms are in `geometry.transforms`.
 
 Conventions: OpenCV camera axes (x right, y down, z forward); poses are 4x4 camera-to-world;
 pixel (u, v) = (column, row) with integer pixel coordinates (no +0.5 centre offset), principal
@@ -21,6 +21,8 @@ from __future__ import annotations
 import math
 
 import torch
+
+from pano3d.geometry.transforms import depth_to_local_points
 
 DEFAULT_FOV_DEG = 60.0
 
@@ -181,29 +183,9 @@ def intrinsics_from_focal(
 
 
 def unproject_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """depth (B, H, W) z-depth, K (B, 3, 3) -> (B, H, W, 3) points in the camera frame."""
-    B, H, W = depth.shape
-    uv = pixel_grid(H, W, device=depth.device, dtype=depth.dtype)  # (H, W, 2)
-    fx, fy = K[:, 0, 0].view(B, 1, 1), K[:, 1, 1].view(B, 1, 1)
-    cx, cy = K[:, 0, 2].view(B, 1, 1), K[:, 1, 2].view(B, 1, 1)
-    x = (uv[..., 0] - cx) / fx * depth
-    y = (uv[..., 1] - cy) / fy * depth
-    return torch.stack((x, y, depth), dim=-1)
-
-
-def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """T (..., 4, 4), points (..., P, 3) or any (..., 3) broadcastable after T's batch dims.
-
-    T's batch dims must prefix the points' batch dims; extra point dims in between are broadcast,
-    e.g. T (B, N, 4, 4) with points (B, N, H, W, 3).
-    """
-    extra = points.dim() - 1 - (T.dim() - 2)
-    if extra < 0:
-        raise ValueError(f"points {tuple(points.shape)} have fewer batch dims than T {tuple(T.shape)}")
-    view = T.shape[:-2] + (1,) * extra
-    R = T[..., :3, :3].reshape(*view, 3, 3)
-    t = T[..., :3, 3].reshape(*view, 3)
-    return torch.einsum("...ij,...j->...i", R, points) + t
+    """depth (B, H, W) z-depth, K (B, 3, 3) -> (B, H, W, 3) points in the camera frame
+    (`pano3d.geometry.transforms.depth_to_local_points`)."""
+    return depth_to_local_points(depth, K)
 
 
 def project_points(

@@ -26,13 +26,9 @@ import torch.nn.functional as F
 
 from pano3d.backbones.base import GeometryOutput
 from pano3d.errors import UserError
+from pano3d.geometry.transforms import depth_to_local_points, points_in_view_frame, se3_inverse
 from pano3d.losses.config import AllToAllGeometryConfig
-from pano3d.losses.gt_geometry import (
-    average_distance,
-    depth_to_local_points,
-    points_in_view_frame,
-    se3_inverse,
-)
+from pano3d.losses.gt_geometry import average_distance
 
 MIN_ANGLE, MAX_ANGLE, ANGLE_BETA = math.radians(1), math.radians(90), math.radians(3)
 

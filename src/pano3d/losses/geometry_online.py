@@ -18,8 +18,9 @@ import torch
 
 from pano3d.backbones.base import GeometryOutput
 from pano3d.errors import UserError
+from pano3d.geometry.transforms import depth_to_local_points, points_in_view_frame
 from pano3d.losses.config import OnlineGeometryConfig
-from pano3d.losses.gt_geometry import average_distance, depth_to_local_points, log_norm, points_in_view_frame
+from pano3d.losses.gt_geometry import average_distance, log_norm
 
 
 def _confidence_weighted(distance: torch.Tensor, conf: torch.Tensor, valid: torch.Tensor, alpha: float):

@@ -26,8 +26,8 @@ import torch
 
 from pano3d.backbones.base import GeometryOutput
 from pano3d.errors import UserError
+from pano3d.geometry.transforms import depth_to_local_points, se3_inverse
 from pano3d.losses.config import TwoPhaseConfig
-from pano3d.losses.gt_geometry import depth_to_local_points, se3_inverse
 from pano3d.losses.targets import Targets, build_batch_targets, restrict_targets
 
 LayerPrediction = tuple[torch.Tensor, torch.Tensor]

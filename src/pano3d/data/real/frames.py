@@ -28,25 +28,6 @@ def resize_rgb(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.asarray(Image.fromarray(rgb).resize((size[1], size[0]), Image.Resampling.BILINEAR))
 
 
-def resize_nearest(array: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(H, W) map -> (height, width), source pixel floor((u' + 0.5) / s) for each output pixel."""
-    h, w = array.shape
-    if (h, w) == size:
-        return array
-    rows = np.minimum(((np.arange(size[0]) + 0.5) * h / size[0]).astype(np.int64), h - 1)
-    cols = np.minimum(((np.arange(size[1]) + 0.5) * w / size[1]).astype(np.int64), w - 1)
-    return array[rows[:, None], cols[None, :]]
-
-
-def scale_intrinsics(k: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
-    """(3, 3) K for an image resized from (H, W) to (H', W')."""
-    sy, sx = to_size[0] / from_size[0], to_size[1] / from_size[1]
-    out = np.array(k, dtype=np.float64)
-    out[0, 0], out[0, 1], out[0, 2] = k[0, 0] * sx, k[0, 1] * sx, (k[0, 2] + 0.5) * sx - 0.5
-    out[1, 1], out[1, 2] = k[1, 1] * sy, (k[1, 2] + 0.5) * sy - 0.5
-    return out
-
-
 def read_pose_or_none(path: Path) -> np.ndarray | None:
     """4×4 camera-to-world from a text file; None when tracking was lost (ScanNet writes -inf)."""
     if not path.is_file():

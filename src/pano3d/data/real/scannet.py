@@ -34,12 +34,12 @@ from pano3d.data.real.frames import (
     frames_to_sample,
     map_labels,
     read_pose_or_none,
-    resize_nearest,
     resize_rgb,
     thing_instances,
 )
 from pano3d.data.real.labels import scannet_lookup
 from pano3d.errors import UserError
+from pano3d.geometry.arrays import nearest_resize as resize_nearest
 
 
 @dataclass

@@ -34,11 +34,11 @@ from pano3d.data.io import read_depth_png, read_rgb
 from pano3d.data.real.frames import (
     OPENGL_TO_OPENCV,
     frames_to_sample,
-    resize_nearest,
-    scale_intrinsics,
     thing_instances,
 )
 from pano3d.errors import UserError
+from pano3d.geometry.arrays import nearest_resize as resize_nearest
+from pano3d.geometry.arrays import scale_intrinsics
 
 _LAYOUT = {
     "dslr": ("undistorted_images", "undistorted_depths", "transforms_undistorted.json"),
