@@ -25,6 +25,7 @@ from torch import nn
 from pano3d.config import to_dict
 from pano3d.errors import UserError
 from pano3d.utils.atomic import atomic_dir
+from pano3d.utils.files import read_json
 
 MODEL_FORMAT = "pano3d-model"
 MODEL_FORMAT_VERSION = 1
@@ -102,10 +103,7 @@ def read_backbone_config(path: str | Path) -> tuple[str, dict[str, Any]]:
     config_path = path / CONFIG_FILE
     if not config_path.is_file():
         raise UserError(f"model folder {path} has no {CONFIG_FILE}; is it a pano3d model folder?")
-    try:
-        header = json.loads(config_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(f"cannot read {config_path}: {exc}") from None
+    header = read_json(config_path)
     if not isinstance(header, dict) or header.get("format") != MODEL_FORMAT:
         raise UserError(
             f"{config_path}: 'format' must be {MODEL_FORMAT!r}; this is not a pano3d model folder"
@@ -168,23 +166,35 @@ def describe_key_mismatch(missing: list[str], unexpected: list[str], where: str,
     return f"{where}: weights do not match the architecture; " + "; ".join(parts)
 
 
+def check_state_shapes(
+    expected: Mapping[str, tuple[int, ...]],
+    state: Mapping[str, torch.Tensor],
+    where: str,
+    architecture: str = "the architecture",
+    limit: int = 8,
+) -> None:
+    """Raise one `UserError` naming the missing, unexpected and wrongly shaped keys of `state`
+    against `expected` (key -> shape)."""
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    if missing or unexpected:
+        raise UserError(describe_key_mismatch(missing, unexpected, where))
+    wrong = [
+        f"{k} {tuple(state[k].shape)} vs {tuple(shape)}"
+        for k, shape in expected.items()
+        if tuple(state[k].shape) != tuple(shape)
+    ]
+    if wrong:
+        more = f"; ... ({len(wrong) - limit} more)" if len(wrong) > limit else ""
+        shown = "; ".join(wrong[:limit]) + more
+        raise UserError(f"{where}: weight shapes do not match {architecture} (file vs model): {shown}")
+
+
 def load_state_strict(
     module: nn.Module, state: Mapping[str, torch.Tensor], where: str, assign: bool = False
 ) -> None:
     """`module.load_state_dict(state, strict=True)`, with key / shape mismatches as one `UserError`.
 
     assign=True adopts the given tensors (use it for a module built on the meta device)."""
-    own = module.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    if missing or unexpected:
-        raise UserError(describe_key_mismatch(missing, unexpected, where))
-    wrong = [
-        f"{k} {tuple(state[k].shape)} vs {tuple(v.shape)}"
-        for k, v in own.items()
-        if state[k].shape != v.shape
-    ]
-    if wrong:
-        shown = "; ".join(wrong[:8]) + (f"; ... ({len(wrong) - 8} more)" if len(wrong) > 8 else "")
-        raise UserError(f"{where}: weight shapes do not match the architecture (file vs model): {shown}")
+    check_state_shapes({k: tuple(v.shape) for k, v in module.state_dict().items()}, state, where)
     module.load_state_dict(state, strict=True, assign=assign)

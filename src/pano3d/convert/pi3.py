@@ -17,7 +17,6 @@ are licensed CC BY-NC 4.0: pano3d does not ship them; users convert their own co
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import re
 from collections.abc import Mapping
@@ -30,6 +29,7 @@ from pano3d.backbones.all_to_all.loading import ARCHITECTURE, check_state_dict
 from pano3d.backbones.io import save_backbone_folder
 from pano3d.errors import UserError
 from pano3d.utils.atomic import check_replaceable_dir
+from pano3d.utils.files import read_json
 
 WEIGHTS_NAME = "model.safetensors"
 HF_CONFIG_NAME = "config.json"
@@ -59,10 +59,7 @@ def _heads_for(dim: int, head_dim: int, what: str) -> int:
 
 def _rope_base_from_hf_config(config_path: Path) -> float | None:
     """The RoPE base from the Hugging Face `config.json` (`"pos_type": "rope100"`), if given there."""
-    try:
-        hf_config = json.loads(config_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(f"cannot read {config_path}: {exc}") from None
+    hf_config = read_json(config_path)
     pos_type = hf_config.get("pos_type") if isinstance(hf_config, dict) else None
     if pos_type is None:
         return None

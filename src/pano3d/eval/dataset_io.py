@@ -23,7 +23,6 @@ GT frames. Without `class_names`, class values are GT class ids. Loaded with all
 
 from __future__ import annotations
 
-import json
 import zipfile
 from pathlib import Path
 
@@ -35,6 +34,7 @@ from pano3d.classes.class_set import BUILTIN_NAMES
 from pano3d.errors import UserError
 from pano3d.eval.scene import SceneGroundTruth, ScenePrediction
 from pano3d.geometry.arrays import nearest_resize
+from pano3d.utils.files import read_json
 
 PREDICTION_FILE = "predictions.npz"
 
@@ -95,10 +95,7 @@ def _class_info(scene_dir: Path, classes_override: str | None):
         meta_path = scene_dir.parent / "meta.json"
     if not meta_path.is_file():
         raise UserError(f"{scene_dir}: no meta.json with class_names / class_set; pass --classes NAME|FILE")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(f"cannot read {meta_path}: {exc}") from None
+    meta = read_json(meta_path)
     if not isinstance(meta, dict):
         raise UserError(f"{meta_path}: expected a JSON object with 'class_names' or 'class_set'")
     if "class_set" in meta:

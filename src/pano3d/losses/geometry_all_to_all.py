@@ -26,9 +26,9 @@ import torch.nn.functional as F
 
 from pano3d.backbones.base import GeometryOutput
 from pano3d.errors import UserError
-from pano3d.geometry.transforms import depth_to_local_points, points_in_view_frame, se3_inverse
+from pano3d.geometry.transforms import points_in_view_frame, se3_inverse
 from pano3d.losses.config import AllToAllGeometryConfig
-from pano3d.losses.gt_geometry import average_distance
+from pano3d.losses.gt_geometry import average_distance, gt_local_points
 
 MIN_ANGLE, MAX_ANGLE, ANGLE_BETA = math.radians(1), math.radians(90), math.radians(3)
 
@@ -181,11 +181,7 @@ def all_to_all_geometry_loss(
         )
     local_points, camera_poses = local_points.float(), camera_poses.float()
     with torch.no_grad():
-        depth = depth.float()
-        valid = torch.isfinite(depth) & (depth > 0)
-        if view_valid is not None:
-            valid = valid & view_valid.to(device=depth.device, dtype=torch.bool)[:, :, None, None]
-        gt_local = depth_to_local_points(depth.nan_to_num(0.0), intrinsics.float())
+        valid, gt_local = gt_local_points(depth, intrinsics, view_valid)
         gt_poses = se3_inverse(gt_camera_poses[:, :1].float()) @ gt_camera_poses.float()
         gt_scale = average_distance(points_in_view_frame(gt_local, gt_camera_poses.float()), valid)
         gt_local = gt_local / gt_scale[:, None, None, None, None]

@@ -18,9 +18,9 @@ import torch
 
 from pano3d.backbones.base import GeometryOutput
 from pano3d.errors import UserError
-from pano3d.geometry.transforms import depth_to_local_points, points_in_view_frame
+from pano3d.geometry.transforms import points_in_view_frame
 from pano3d.losses.config import OnlineGeometryConfig
-from pano3d.losses.gt_geometry import average_distance, log_norm
+from pano3d.losses.gt_geometry import average_distance, gt_local_points, log_norm
 
 
 def _confidence_weighted(distance: torch.Tensor, conf: torch.Tensor, valid: torch.Tensor, alpha: float):
@@ -59,11 +59,7 @@ def online_geometry_loss(
         )
     points, local_points, conf = points.float(), local_points.float(), conf.float()
     with torch.no_grad():
-        depth = depth.float()
-        valid = torch.isfinite(depth) & (depth > 0)
-        if view_valid is not None:
-            valid = valid & view_valid.to(device=depth.device, dtype=torch.bool)[:, :, None, None]
-        gt_local = depth_to_local_points(depth.nan_to_num(0.0), intrinsics.float())
+        valid, gt_local = gt_local_points(depth, intrinsics, view_valid)
         gt_global = points_in_view_frame(gt_local, camera_poses.float(), reference_view)
         gt_scale = average_distance(gt_global, valid)[:, None, None, None, None]
         gt_global, gt_local = gt_global / gt_scale, gt_local / gt_scale

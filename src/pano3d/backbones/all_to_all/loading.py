@@ -14,9 +14,8 @@ from torch import nn
 
 from pano3d.backbones.all_to_all.config import AllToAllBackboneConfig
 from pano3d.backbones.all_to_all.model import AllToAllBackbone
-from pano3d.backbones.io import describe_key_mismatch, load_backbone_folder
+from pano3d.backbones.io import check_state_shapes, load_backbone_folder
 from pano3d.config import from_dict
-from pano3d.errors import UserError
 
 ARCHITECTURE = "pi3"
 
@@ -32,21 +31,7 @@ def check_state_dict(
     state: Mapping[str, torch.Tensor], config: AllToAllBackboneConfig, where: str, limit: int = 8
 ) -> None:
     """Raise `UserError` naming missing, unknown and wrongly shaped keys of `state` for `config`."""
-    shapes = expected_shapes(config)
-    missing = [k for k in shapes if k not in state]
-    unknown = [k for k in state if k not in shapes]
-    if missing or unknown:
-        raise UserError(describe_key_mismatch(missing, unknown, where))
-    wrong = [
-        f"{k} {tuple(state[k].shape)} vs {shape}"
-        for k, shape in shapes.items()
-        if tuple(state[k].shape) != shape
-    ]
-    if wrong:
-        shown = "; ".join(wrong[:limit]) + (
-            f"; ... ({len(wrong) - limit} more)" if len(wrong) > limit else ""
-        )
-        raise UserError(f"{where}: weight shapes do not match the Pi3 architecture (file vs model): {shown}")
+    check_state_shapes(expected_shapes(config), state, where, "the Pi3 architecture", limit)
 
 
 def build_from_state_dict(
