@@ -250,3 +250,22 @@ def test_overrides_reach_head_and_backbone_sizes():
     assert model.backbone.config.dec_depth == 2
     with pytest.raises(UserError, match="'head.feature_mode'.*allowed values"):
         apply_overrides(config, ["head.feature_mode=G"])
+
+
+@pytest.mark.parametrize("preset", ["tiny", "tiny_all_to_all"])
+def test_named_parameter_groups_cover_every_parameter_once(preset):
+    from pano3d.model.pano3d import PARAMETER_GROUPS
+
+    model = Pano3D(pano3d_preset(preset))
+    groups = model.parameter_groups()
+    assert tuple(groups) == PARAMETER_GROUPS
+    names = [n for names in groups.values() for n in names]
+    assert sorted(names) == sorted(n for n, _ in model.named_parameters())
+    assert len(names) == len(set(names))
+    for group, module, prefix in (
+        ("encoder", model.backbone.encoder, "backbone.encoder"),
+        ("bridge", model.head.bridge, "head.bridge"),
+        ("segmentation", model.head.decoder, "head.decoder"),
+    ):
+        assert set(groups[group]) == {n for n, _ in module.named_parameters(prefix=prefix)}
+    assert groups["geometry_decoder"] and all(n.startswith("backbone.") for n in groups["geometry_decoder"])

@@ -60,6 +60,9 @@ def _camera_flag(compute_cameras: bool) -> dict[str, bool]:
     return {"compute_cameras": True} if compute_cameras else {}
 
 
+PARAMETER_GROUPS = ("encoder", "geometry_decoder", "bridge", "segmentation")
+
+
 class Pano3D(nn.Module):
     """Backbone (`backbone.*`) + segmentation head (`head.*`).
 
@@ -87,6 +90,25 @@ class Pano3D(nn.Module):
         """Backbone parameters outside the encoder: the geometry decoder and its 3D heads."""
         encoder_ids = {id(p) for p in self.encoder_parameters()}
         return [p for p in self.backbone.parameters() if id(p) not in encoder_ids]
+
+    def parameter_groups(self) -> dict[str, list[str]]:
+        """The model's named parameter groups -> parameter names (as in `named_parameters()`,
+        in that order): `encoder` (the frozen monocular encoder), `geometry_decoder` (the rest
+        of the backbone: geometry decoder, 3D heads, register tokens), `bridge` (the feature
+        bridge and upscaler) and `segmentation` (mask decoder and class head). Every parameter
+        is in exactly one group."""
+        encoder = {id(p) for p in self.encoder_parameters()}
+        owners = [
+            (self.head.bridge, "bridge"),
+            (self.head.decoder, "segmentation"),
+            (self.backbone, "geometry_decoder"),
+        ]
+        group_of = {id(p): group for module, group in owners for p in module.parameters()}
+        group_of.update({i: "encoder" for i in encoder})
+        groups: dict[str, list[str]] = {name: [] for name in PARAMETER_GROUPS}
+        for name, param in self.named_parameters():
+            groups[group_of[id(param)]].append(name)
+        return groups
 
     def set_trainable(self, encoder: bool, decoder: bool, head: bool = True) -> None:
         """Set `requires_grad` per part (the paper: encoder frozen, decoder and head trained).

@@ -52,11 +52,13 @@ from pano3d.model import Pano3D
 from pano3d.model.config import Pano3DConfig, pano3d_preset
 from pano3d.model.io import resolve_model_path
 from pano3d.text.cache import embed_texts
-from pano3d.train.optim import ParamGroupSpec, group_by_prefix
+from pano3d.train.optim import ParamGroupSpec
 from pano3d.train.task import Split, StepOutput
 
 logger = logging.getLogger(__name__)
 Stage = Literal["geometry", "joint", "semantic"]
+# model parameter groups with their own optimiser settings (config keys optim.groups.<name>)
+TRAINED_GROUPS = ("bridge", "segmentation", "geometry_decoder")
 # dataset -> the class set its reader maps labels to
 _REAL_CLASS_SETS = {
     "scannet": lambda cfg: cfg.scannet.classes,
@@ -216,21 +218,10 @@ class Pano3DTask:
         return self._class_names, self._thing
 
     def parameter_groups(self, model: nn.Module) -> list[ParamGroupSpec]:
-        return group_by_prefix(
-            model,
-            {
-                "bridge": ["model.head.bridge."],
-                "segmentation": ["model.head.decoder."],
-                "geometry_decoder": [
-                    "model.backbone.decoder.",
-                    "model.backbone.head",
-                    "model.backbone.point",
-                    "model.backbone.conf",
-                    "model.backbone.camera",
-                    "model.backbone.register",
-                ],
-            },
-        )
+        """The model's own groups (`Pano3D.parameter_groups`) with their own LRs (`optim.groups`);
+        the encoder stays in `default` (frozen in the paper)."""
+        groups = model.model.parameter_groups()
+        return [ParamGroupSpec(name, [f"model.{n}" for n in groups[name]]) for name in TRAINED_GROUPS]
 
     # ------------------------------------------------------------------ data
     def _ensure_scenes(self, data: SynthDataConfig) -> Path:
