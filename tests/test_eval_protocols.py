@@ -157,3 +157,19 @@ def test_select_frames():
     assert len(select_frames(0, "linspace")) == 0
     with pytest.raises(ValueError):
         select_frames(3, "random")
+
+
+def test_depth_at_a_lower_resolution_keeps_frames_and_pixel_centres():
+    from pano3d.eval.scene import depth_at_resolution
+
+    gt = make_plane_scene(frames=3, height=24, width=32)
+    gt.depth[1] = 5.0
+    depth, intrinsics = depth_at_resolution(gt, (12, 16))
+    assert depth.shape == (3, 12, 16) and intrinsics.shape == (3, 3, 3)
+    np.testing.assert_array_equal(depth[1], 5.0)
+    np.testing.assert_allclose(intrinsics[:, 0, 2], ((32 - 1) / 2 + 0.5) / 2 - 0.5)
+    coarse = perfect_prediction(gt)
+    coarse.points = coarse.points[:, ::2, ::2]  # points at half the GT resolution still align
+    coarse.confidence = coarse.confidence[:, ::2, ::2]
+    stats = iggt_scene(gt, coarse, IggtOptions())
+    assert stats["alignment"]["degenerate"] is False

@@ -161,7 +161,7 @@ def read_scene(scene_dir: Path, classes_override: str | None = None) -> SceneGro
         maps = []
         for s in stems:
             values = _read_png(scene_dir / folder / f"{s}.png")
-            maps.append(values if values.shape == size else nearest_resize(values[None], size)[0])
+            maps.append(nearest_resize(values, size))
         return np.stack(maps)
 
     raw = label_maps("label")

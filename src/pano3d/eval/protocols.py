@@ -225,8 +225,7 @@ def unite_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: UniteOptions 
 
 
 def _resize_to_gt(values: np.ndarray, gt: SceneGroundTruth) -> np.ndarray:
-    values = np.asarray(values)
-    return values if values.shape[1:3] == gt.depth.shape[1:] else nearest_resize(values, gt.depth.shape[1:])
+    return nearest_resize(np.asarray(values), gt.depth.shape[1:], axis=1)
 
 
 def aligned_points(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOptions) -> tuple[np.ndarray, dict]:
@@ -266,7 +265,7 @@ def iggt_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOptions | 
         sem = (
             semantic
             if semantic.shape[1:3] == points.shape[1:3]
-            else nearest_resize(semantic, points.shape[1:3])
+            else nearest_resize(semantic, points.shape[1:3], axis=1)
         )
         conf = None if pred.confidence is None else np.asarray(pred.confidence).reshape(-1)
         counts = voxel_counts(

@@ -123,5 +123,5 @@ def depth_at_resolution(gt: SceneGroundTruth, size: tuple[int, int]) -> tuple[np
     """GT depth sampled (nearest) on an (h, w) grid and the matching intrinsics: ((N, h, w), (N, 3, 3))."""
     if tuple(gt.depth.shape[1:]) == tuple(size):
         return np.asarray(gt.depth, np.float64), np.asarray(gt.intrinsics, np.float64)
-    depth = nearest_resize(np.asarray(gt.depth, np.float64), size)
+    depth = nearest_resize(np.asarray(gt.depth, np.float64), size, axis=1)
     return depth, scale_intrinsics(gt.intrinsics, gt.depth.shape[1:], size)

@@ -29,6 +29,7 @@ from pano3d.geometry.cameras import (
     intrinsics_from_focal,
 )
 from pano3d.inference.inputs import InputFrames, collect_inputs
+from pano3d.inference.online import render_chunk, update_keyframes
 from pano3d.inference.postprocess import ModelOutputs, PostprocessConfig, build_prediction
 from pano3d.inference.resize import all_to_all_target_size, online_target_size, prepare_frames
 from pano3d.layers.onednn_linear import onednn_inference
@@ -171,20 +172,14 @@ class Predictor:
         num_frames = images.shape[1]
         keyframes = linspace_keyframes(num_frames, self.options.keyframes)
         notes.append(f"online backbone: {len(keyframes)} keyframes (linspace) of {num_frames} frames")
-        with self._autocast():
-            memory, update = self.model.update(images[:, keyframes].to(self.device))
-        queries = update.segmentation.queries
-        class_logits = update.segmentation.class_logits[0].float()
-        query_embeddings = update.segmentation.query_embeddings
+        state = update_keyframes(self.model, images[:, keyframes].to(self.device), self._autocast)
         geometry_parts, mask_parts = [], []
         chunks = range(0, num_frames, self.options.render_chunk)
         for start in tqdm(chunks, desc="render", unit="chunk", disable=not self.options.progress):
             chunk = images[:, start : start + self.options.render_chunk].to(self.device)
-            with self._autocast():
-                out = self.model.render(chunk, memory, queries)
-            g = out.geometry
-            geometry_parts.append((g.points[0].float(), g.local_points[0].float(), g.conf[0].float()))
-            mask_parts.append(out.segmentation.mask_logits[0].to(torch.float16).cpu())
+            out = render_chunk(self.model, chunk, state, self._autocast)
+            geometry_parts.append((out.points, out.local_points, out.conf))
+            mask_parts.append(out.mask_logits.to(torch.float16).cpu())
         points = torch.cat([p for p, _, _ in geometry_parts])
         local_points = torch.cat([lp for _, lp, _ in geometry_parts])
         conf = torch.cat([c for _, _, c in geometry_parts])
@@ -194,9 +189,9 @@ class Predictor:
             conf=conf.cpu(),
             camera_poses=poses.cpu(),
             intrinsics=intrinsics.cpu(),
-            class_logits=class_logits.cpu(),
+            class_logits=state.class_logits.cpu(),
             mask_logits=torch.cat(mask_parts, dim=1),
-            query_embeddings=None if query_embeddings is None else query_embeddings[0].float().cpu(),
+            query_embeddings=None if state.query_embeddings is None else state.query_embeddings.cpu(),
             logit_scale=self.model.logit_scale,
             depth=local_points[..., 2].cpu(),
         )

@@ -49,6 +49,7 @@ from pano3d.backbones.online.keyframes import linspace_keyframes
 from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
 from pano3d.inference.inputs import load_image
+from pano3d.inference.online import KeyframeState, render_chunk, update_keyframes
 from pano3d.inference.postprocess import PostprocessConfig, segment_queries
 from pano3d.inference.predictor import PredictOptions, cameras_from_geometry, postprocess_for
 from pano3d.inference.resize import crop_resize, online_target_size
@@ -230,13 +231,12 @@ def stream_predict(
         first = key_items[0][1]
         resolution = options.resolution or model.default_resolution
         size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size)
-        with torch.inference_mode(), precision.autocast():
+        with torch.inference_mode():
             key_tensor = _to_tensor([crop_resize(img, size)[0] for _, img in key_items], device)
-            memory, update = model.update(key_tensor)
-        queries = update.segmentation.queries
-        class_logits = update.segmentation.class_logits[0].float().cpu()
+            state = update_keyframes(model, key_tensor, precision.autocast)
+        class_logits = state.class_logits.cpu()
         num_queries = class_logits.shape[0]
-        del key_tensor, update, key_items
+        del key_tensor, key_items
 
         # ------------------------------------------------------------ stream
         out_dir = Path(out_dir)
@@ -255,9 +255,8 @@ def stream_predict(
                 def flush(chunk: list[tuple[str, np.ndarray]], done: int) -> int:
                     """Render, post-process and write one chunk; returns the frames done so far."""
                     done += _process_chunk(
-                        model, chunk, memory, queries, class_logits, class_names, is_thing, config,
+                        model, chunk, state, class_logits, class_names, is_thing, config,
                         precision, device, frames_dir, ply, instances, num_queries, options,
-                        cameras_from_geometry,
                     )  # fmt: skip
                     names.extend(n for n, _ in chunk)
                     rss_trace.append((done, current_rss_mb()))
@@ -313,22 +312,20 @@ def stream_predict(
 
 
 def _process_chunk(
-    model, batch, memory, queries, class_logits, class_names, is_thing, config, precision, device,
+    model, batch, state: KeyframeState, class_logits, class_names, is_thing, config, precision, device,
     frames_dir: Path, ply: PlyAppender | None, instances: dict, num_queries: int,
-    options: StreamingOptions, cameras_from_geometry,
+    options: StreamingOptions,
 ) -> int:  # fmt: skip
     """Render, post-process and write one chunk; returns the number of frames written."""
     images = np.stack([img for _, img in batch])
     height, width = images.shape[1:3]
     with torch.inference_mode():
-        with precision.autocast():
-            out = model.render(_to_tensor(list(images), device), memory, queries)
-        g = out.geometry
-        points, local_points, conf = g.points[0].float(), g.local_points[0].float(), g.conf[0].float()
+        out = render_chunk(model, _to_tensor(list(images), device), state, precision.autocast)
+        points, local_points, conf = out.points, out.local_points, out.conf
         intrinsics, poses = cameras_from_geometry(local_points, points, conf)
-        mask_logits = out.segmentation.mask_logits[0].float().cpu()
+        mask_logits = out.mask_logits.float().cpu()
         depth_np = local_points[..., 2].cpu().numpy()
-        del out, g, local_points
+        del out, local_points
         result = segment_queries(class_logits, mask_logits, (height, width), class_names, is_thing, config)
     instance = _instance_ids(result, num_queries)
     points_np = points.cpu().numpy()
