@@ -8,7 +8,7 @@ from pano3d.data.real import RealDataConfig, ScanNetConfig, build_real_dataset
 from pano3d.data.sample import collate
 from pano3d.errors import UserError
 from pano3d.train.distributed import ShardedBatchSampler
-from real_data_fixtures import write_scannet_scene, write_scannetpp_scene
+from support.real_data_fixtures import write_scannet_scene, write_scannetpp_scene
 
 
 def test_scannet_dataset_from_a_config_dict_with_split_and_batching(tmp_path):

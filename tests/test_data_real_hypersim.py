@@ -7,7 +7,7 @@ from pano3d.errors import UserError
 
 pytest.importorskip("h5py")
 
-from real_data_fixtures import write_hypersim_scene  # noqa: E402
+from support.real_data_fixtures import write_hypersim_scene  # noqa: E402
 
 
 def test_hypersim_sample(tmp_path):

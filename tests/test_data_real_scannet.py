@@ -6,7 +6,7 @@ from pano3d.data.dataset import SequenceDataset
 from pano3d.data.real.scannet import ScanNetConfig, scannet_scenes
 from pano3d.data.sampler import SequenceSamplerConfig
 from pano3d.errors import UserError
-from real_data_fixtures import RAW_TSV, pose, write_matrix, write_scannet_scene
+from support.real_data_fixtures import RAW_TSV, pose, write_matrix, write_scannet_scene
 
 
 @pytest.fixture

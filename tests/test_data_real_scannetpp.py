@@ -6,7 +6,7 @@ import torch
 
 from pano3d.data.real.scannetpp import ScanNetPPConfig, decode_panoptic, scannetpp_scenes
 from pano3d.errors import UserError
-from real_data_fixtures import pose, write_scannetpp_scene
+from support.real_data_fixtures import pose, write_scannetpp_scene
 
 
 @pytest.mark.parametrize("device", ["dslr", "iphone"])

@@ -2,9 +2,9 @@ import numpy as np
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from export_support import FRAMES, HEIGHT, WIDTH, make_prediction
 from pano3d.export.colmap import quaternion_to_rotation, rotation_to_quaternion, write_colmap
 from pano3d.export.pointcloud import point_cloud, subsample
+from support.export_support import FRAMES, HEIGHT, WIDTH, make_prediction
 
 
 def _parse_model(sparse):

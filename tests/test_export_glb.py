@@ -3,11 +3,11 @@ import io
 import numpy as np
 import trimesh
 
-from export_support import FRAMES, make_prediction
 from pano3d.export.colors import instance_colors
 from pano3d.export.frustums import frustum_segments
 from pano3d.export.glb import OPENCV_TO_GLTF, scene_glb_bytes
 from pano3d.export.pointcloud import point_cloud
+from support.export_support import FRAMES, make_prediction
 
 
 def test_glb_points_and_frustums_reread_with_trimesh():

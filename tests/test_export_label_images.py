@@ -1,7 +1,6 @@
 import numpy as np
 from PIL import Image
 
-from export_support import FRAMES, make_prediction
 from pano3d.export.label_images import (
     PLAIN_ENCODING,
     SCANNET_ENCODING,
@@ -12,6 +11,7 @@ from pano3d.export.label_images import (
     semantic_png_array,
     write_label_images,
 )
+from support.export_support import FRAMES, make_prediction
 
 
 def test_label_pngs_reread_with_pillow(tmp_path):

@@ -1,9 +1,9 @@
 import numpy as np
 import trimesh
 
-from export_support import FRAMES, HEIGHT, LOW_CONF_BLOCK, WIDTH, make_prediction
 from pano3d.export.ply import write_ply
 from pano3d.export.pointcloud import point_cloud
+from support.export_support import FRAMES, HEIGHT, LOW_CONF_BLOCK, WIDTH, make_prediction
 
 
 def test_ply_reread_with_trimesh(tmp_path):

@@ -1,7 +1,7 @@
 import numpy as np
 
-from export_support import make_prediction
 from pano3d.export.pointcloud import PointCloud, majority_per_group, point_cloud, subsample, voxel_downsample
+from support.export_support import make_prediction
 
 
 def _cloud(xyz, semantic, instance):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from export_support import FRAMES, HEIGHT, WIDTH, make_prediction
 from pano3d.errors import UserError
 from pano3d.export.query import query_folder_names, relevance_overlay, write_query_outputs
+from support.export_support import FRAMES, HEIGHT, WIDTH, make_prediction
 
 
 def test_query_outputs_relevance_overlays_and_viewer_modes(tmp_path):

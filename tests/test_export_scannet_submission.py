@@ -1,6 +1,5 @@
 import numpy as np
 
-from export_support import make_prediction
 from pano3d.eval.scannet_format import read_id_file, read_instance_predictions
 from pano3d.export.pointcloud import point_cloud
 from pano3d.export.scannet_submission import (
@@ -9,6 +8,7 @@ from pano3d.export.scannet_submission import (
     write_scannet_submission,
     write_semantic_submission,
 )
+from support.export_support import make_prediction
 
 LABEL_IDS = np.array([2, 5, 7])  # floor, chair, table as NYU40 ids
 

@@ -2,8 +2,8 @@ import json
 
 import numpy as np
 
-from export_support import make_prediction
 from pano3d.export.writer import ExportOptions, exported_point_cloud, write_outputs
+from support.export_support import make_prediction
 
 
 def test_segments_json_matches_point_cloud(tmp_path):

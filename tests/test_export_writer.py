@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 
 import pano3d.export.writer as writer
-from export_support import FRAMES, make_prediction
 from pano3d.errors import UserError
 from pano3d.export.writer import ExportOptions, write_outputs
 from pano3d.prediction import Prediction
+from support.export_support import FRAMES, make_prediction
 
 EXPECTED_TOP = {
     "points.ply",

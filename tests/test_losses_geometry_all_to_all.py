@@ -5,7 +5,6 @@ from __future__ import annotations
 import pytest
 import torch
 
-from losses_geometry_scene import make_scene, random_poses
 from pano3d.backbones.base import GeometryOutput
 from pano3d.losses.config import AllToAllGeometryConfig
 from pano3d.losses.geometry_all_to_all import (
@@ -15,6 +14,7 @@ from pano3d.losses.geometry_all_to_all import (
     optimal_scale,
     weighted_median,
 )
+from support.losses_geometry_scene import make_scene, random_poses
 
 
 def _loss(scene, local, poses, conf_logits=None, **kwargs):

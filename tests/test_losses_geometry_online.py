@@ -7,11 +7,11 @@ import math
 import pytest
 import torch
 
-from losses_geometry_scene import make_scene
 from pano3d.backbones.base import GeometryOutput
 from pano3d.errors import UserError
 from pano3d.losses.config import OnlineGeometryConfig
 from pano3d.losses.geometry_online import online_geometry_loss, online_geometry_loss_from_batch
+from support.losses_geometry_scene import make_scene
 
 
 def _loss(scene, points, local, conf, **kwargs):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import torch
 
-from losses_geometry_scene import random_poses
 from pano3d.geometry.transforms import (
     depth_to_local_points,
     points_in_view_frame,
@@ -12,6 +11,7 @@ from pano3d.geometry.transforms import (
     transform_points,
 )
 from pano3d.losses.gt_geometry import average_distance, log_norm
+from support.losses_geometry_scene import random_poses
 
 
 def test_unprojection_of_known_pixels():

@@ -7,7 +7,6 @@ import math
 
 import torch
 
-from losses_geometry_scene import make_scene
 from pano3d.backbones.base import GeometryOutput
 from pano3d.losses import LossConfig, online_geometry_loss_from_batch, total_loss
 from pano3d.losses.config import SetCriterionConfig, TwoPhaseConfig
@@ -26,6 +25,7 @@ from pano3d.losses.two_phase import (
     two_phase_targets,
     view_overlap,
 )
+from support.losses_geometry_scene import make_scene
 
 NUM_CLASSES = 3
 SIZE = 8

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 
 import pano3d.prediction as pano3d_prediction
-from export_support import FRAMES, HEIGHT, WIDTH, make_prediction
 from pano3d.errors import UserError
 from pano3d.export.writer import write_outputs
 from pano3d.prediction import Prediction
+from support.export_support import FRAMES, HEIGHT, WIDTH, make_prediction
 
 
 def test_save_load_round_trip(tmp_path):

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from reliability_support import (
+from support.reliability_support import (
     assert_user_error,
     folder_entries,
     png_header_only,

@@ -14,7 +14,7 @@ from pano3d.errors import NonFiniteError, UserError
 from pano3d.train.checkpoint import latest_checkpoint
 from pano3d.train.toy_task import ToyConfig, ToyTask
 from pano3d.train.trainer import Trainer
-from train_support import toy_config
+from support.train_support import toy_config
 
 
 class NaNAtSteps(ToyTask):

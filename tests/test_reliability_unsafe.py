@@ -19,8 +19,8 @@ import pytest
 import torch
 
 from pano3d.errors import UserError
-from reliability_support import assert_user_error, run_cli, snapshot
-from train_support import toy_config, write_config
+from support.reliability_support import assert_user_error, run_cli, snapshot
+from support.train_support import toy_config, write_config
 
 
 class _TouchOnUnpickle:

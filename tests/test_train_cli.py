@@ -2,7 +2,7 @@ from pathlib import Path
 
 from pano3d.cli.main import main
 from pano3d.train.checkpoint import latest_checkpoint
-from train_support import toy_config, write_config
+from support.train_support import toy_config, write_config
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

@@ -11,7 +11,7 @@ from pano3d.train.checkpoint import checkpoint_dirs
 from pano3d.train.distributed import ShardedBatchSampler
 from pano3d.train.logging import read_log
 from pano3d.train.trainer import Trainer, seed_everything
-from train_support import REPO, load_weights, subprocess_env, toy_config, write_config
+from support.train_support import REPO, load_weights, subprocess_env, toy_config, write_config
 
 
 def test_shards_partition_the_global_batches():

@@ -13,7 +13,7 @@ import torch
 
 from pano3d.train.checkpoint import checkpoint_dirs
 from pano3d.train.trainer import Trainer
-from train_support import REPO, load_weights, run_cli, subprocess_env, toy_config, write_config
+from support.train_support import REPO, load_weights, run_cli, subprocess_env, toy_config, write_config
 
 pytestmark = pytest.mark.slow
 

@@ -9,7 +9,7 @@ from pano3d.errors import UserError
 from pano3d.train.checkpoint import checkpoint_dirs, latest_checkpoint
 from pano3d.train.logging import read_log
 from pano3d.train.trainer import Trainer
-from train_support import load_weights, toy_config
+from support.train_support import load_weights, toy_config
 
 
 def test_run_learns_logs_checkpoints_and_exports(tmp_path):

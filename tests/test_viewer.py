@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from export_support import make_prediction
 from pano3d.export.html_viewer import QueryRelevance, script_json, viewer_html
 from pano3d.export.pointcloud import point_cloud
+from support.export_support import make_prediction
 
 EVIL_CLASS = "<script>alert(1)</script>"
 EVIL_FRAME = '"><img src=x onerror=alert(2)>'
@@ -49,7 +49,7 @@ def _chromium_or_skip():
         if os.environ.get("CI"):
             pytest.fail(f"{missing}; CI must provide it for the viewer test")
         pytest.skip(f"{missing} - the viewer is not tested in a browser")
-    from chromium_support import Chromium
+    from support.chromium_support import Chromium
 
     return Chromium()
 
