@@ -141,14 +141,20 @@ def package_edges(graph: dict[str, ModuleImports], lazy: bool = False) -> dict[s
     return edges
 
 
-def mermaid(edges: dict[str, set[str]]) -> str:
-    """A mermaid flowchart of the package graph (one arrow per importing -> imported package)."""
+def mermaid(edges: dict[str, set[str]], lazy: dict[str, set[str]] | None = None) -> str:
+    """A mermaid flowchart of the package graph: one arrow per importing -> imported package,
+    dotted where the import is only inside functions (`lazy`: package_edges(graph, lazy=True))."""
     lines = ["flowchart TD"]
-    for src in sorted(edges):
-        for dst in sorted(edges[src]):
+    for src in sorted(set(edges) | set(lazy or {})):
+        for dst in sorted(edges.get(src, set())):
             lines.append(f"    {src} --> {dst}")
+        for dst in sorted((lazy or {}).get(src, set()) - edges.get(src, set())):
+            lines.append(f"    {src} -.-> {dst}")
     return "\n".join(lines)
 
 
-if __name__ == "__main__":  # print the package graph for docs/architecture.md
-    print(mermaid(package_edges(module_imports())))
+if __name__ == "__main__":  # python tests/support/import_graph.py [SRC]: the graph of docs/architecture.md
+    import sys
+
+    found = module_imports(Path(sys.argv[1]) if len(sys.argv) > 1 else SRC)
+    print(mermaid(package_edges(found), package_edges(found, lazy=True)))

@@ -1,4 +1,5 @@
-"""Inference: input frames, post-processing of model outputs, and the `Prediction` object.
+"""Inference: input frames, the online loop, the predictor, post-processing and streaming.
 
-Kept free of heavy imports; use `pano3d.inference.prediction` / `.postprocess` directly.
+It produces the `pano3d.prediction.Prediction` record (`pano3d.inference.prediction` re-exports it,
+the old import path). Kept free of heavy imports; use the modules directly.
 """
