@@ -26,3 +26,11 @@ def _seed_everything():
 @pytest.fixture
 def fixtures_dir() -> Path:
     return FIXTURES
+
+
+@pytest.fixture(scope="session")
+def env(tmp_path_factory):
+    """Tiny models and frames for the CLI reliability tests (`support.reliability_cases.Env`)."""
+    from support.reliability_cases import make_env
+
+    return make_env(tmp_path_factory.mktemp("reliability"))
