@@ -12,7 +12,7 @@ import safetensors.torch
 from pano3d.config import from_dict, save_config
 from pano3d.train.config import TrainConfig
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]  # tests/support/ -> the repository root
 
 
 def toy_config(run_dir: Path, **overrides) -> TrainConfig:
