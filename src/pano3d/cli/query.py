@@ -7,6 +7,9 @@ import sys
 
 from pano3d.errors import UserError
 
+# start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
+# inside the functions that run it, so `pano3d --help` and the other verbs stay fast.
+
 HELP = "open-vocabulary queries on a 'pano3d predict' output: 2D relevance maps and 3D relevance"
 
 
@@ -23,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from pano3d.export.query import write_query_outputs
-    from pano3d.inference.prediction import Prediction
+    from pano3d.prediction import Prediction
     from pano3d.text.cache import embed_texts
 
     texts = [t.strip() for t in args.texts]

@@ -23,7 +23,6 @@ GT frames. Without `class_names`, class values are GT class ids. Loaded with all
 
 from __future__ import annotations
 
-import json
 import zipfile
 from pathlib import Path
 
@@ -31,8 +30,11 @@ import numpy as np
 from PIL import Image
 
 from pano3d.classes import load_class_set
+from pano3d.classes.class_set import BUILTIN_NAMES
 from pano3d.errors import UserError
-from pano3d.eval.scene import SceneGroundTruth, ScenePrediction, nearest_resize
+from pano3d.eval.scene import SceneGroundTruth, ScenePrediction
+from pano3d.geometry.arrays import nearest_resize
+from pano3d.utils.files import read_json
 
 PREDICTION_FILE = "predictions.npz"
 
@@ -93,15 +95,10 @@ def _class_info(scene_dir: Path, classes_override: str | None):
         meta_path = scene_dir.parent / "meta.json"
     if not meta_path.is_file():
         raise UserError(f"{scene_dir}: no meta.json with class_names / class_set; pass --classes NAME|FILE")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(f"cannot read {meta_path}: {exc}") from None
+    meta = read_json(meta_path)
     if not isinstance(meta, dict):
         raise UserError(f"{meta_path}: expected a JSON object with 'class_names' or 'class_set'")
     if "class_set" in meta:
-        from pano3d.classes.class_set import BUILTIN_NAMES
-
         # only built-in names: a file path in a dataset's meta.json could point anywhere on disk
         if str(meta["class_set"]).lower() not in BUILTIN_NAMES:
             raise UserError(
@@ -164,7 +161,7 @@ def read_scene(scene_dir: Path, classes_override: str | None = None) -> SceneGro
         maps = []
         for s in stems:
             values = _read_png(scene_dir / folder / f"{s}.png")
-            maps.append(values if values.shape == size else nearest_resize(values[None], size)[0])
+            maps.append(nearest_resize(values, size))
         return np.stack(maps)
 
     raw = label_maps("label")

@@ -39,22 +39,23 @@ import os
 import resource
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+from pano3d.backbones.online.keyframes import linspace_keyframes
 from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
-from pano3d.inference.postprocess import PostprocessConfig, segment_queries, with_model_min_confidence
+from pano3d.inference.inputs import load_image
+from pano3d.inference.online import KeyframeState, render_chunk, update_keyframes
+from pano3d.inference.postprocess import PostprocessConfig, segment_queries
+from pano3d.inference.predictor import PredictOptions, cameras_from_geometry, postprocess_for
 from pano3d.inference.resize import crop_resize, online_target_size
 from pano3d.layers.onednn_linear import onednn_inference
+from pano3d.runtime.precision import resolve_precision
 from pano3d.utils.atomic import atomic_dir
-
-if TYPE_CHECKING:
-    from pano3d.inference.predictor import PredictOptions
 
 _COUNT_WIDTH = 12  # the vertex count is written zero-padded to this width, then patched in place
 
@@ -103,8 +104,6 @@ class FrameFiles:
         return len(self.paths)
 
     def __getitem__(self, index: int) -> tuple[str, np.ndarray]:
-        from pano3d.inference.inputs import load_image
-
         path = self.paths[index]
         return path.stem, load_image(path)
 
@@ -171,11 +170,6 @@ def _named(item, index: int) -> tuple[str, np.ndarray]:
     return f"{index:06d}", np.asarray(item)
 
 
-def linspace_indices(num_frames: int, count: int) -> list[int]:
-    count = max(1, min(count, num_frames))
-    return sorted({int(i) for i in np.linspace(0, num_frames - 1, count).round()})
-
-
 def _to_tensor(images: list[np.ndarray], device: torch.device) -> torch.Tensor:
     array = np.stack(images)
     return torch.from_numpy(array).to(device).permute(0, 3, 1, 2).float().div_(255.0)[None]
@@ -211,14 +205,11 @@ def stream_predict(
         raise UserError(f"chunk must be >= 1, got {options.chunk}")
     if model.config.backbone != "online":
         raise UserError("streaming prediction needs a model with the online backbone")
-    from pano3d.inference.predictor import cameras_from_geometry
-    from pano3d.train.autocast import resolve_precision
-
     start = time.perf_counter()
     device = torch.device(options.device)
     model = model.eval().to(device)
     precision = resolve_precision(options.precision, device)
-    config = replace(with_model_min_confidence(options.postprocess, model), device=options.device)
+    config = postprocess_for(options, model)
     class_names = list(model.class_names)
     is_thing = np.asarray(model.thing_classes, bool)
 
@@ -233,20 +224,19 @@ def stream_predict(
             num = len(frames)
             if num == 0:
                 raise UserError("no frames to predict on")
-            keyframes = options.keyframe_indices or linspace_indices(num, options.keyframes)
+            keyframes = options.keyframe_indices or linspace_keyframes(num, options.keyframes)
             key_items = [_named(frames[i], i) for i in keyframes]
         if not key_items:
             raise UserError("no keyframes to predict on")
         first = key_items[0][1]
         resolution = options.resolution or model.default_resolution
         size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size)
-        with torch.inference_mode(), precision.autocast():
+        with torch.inference_mode():
             key_tensor = _to_tensor([crop_resize(img, size)[0] for _, img in key_items], device)
-            memory, update = model.update(key_tensor)
-        queries = update.segmentation.queries
-        class_logits = update.segmentation.class_logits[0].float().cpu()
+            state = update_keyframes(model, key_tensor, precision.autocast)
+        class_logits = state.class_logits.cpu()
         num_queries = class_logits.shape[0]
-        del key_tensor, update, key_items
+        del key_tensor, key_items
 
         # ------------------------------------------------------------ stream
         out_dir = Path(out_dir)
@@ -265,9 +255,8 @@ def stream_predict(
                 def flush(chunk: list[tuple[str, np.ndarray]], done: int) -> int:
                     """Render, post-process and write one chunk; returns the frames done so far."""
                     done += _process_chunk(
-                        model, chunk, memory, queries, class_logits, class_names, is_thing, config,
+                        model, chunk, state, class_logits, class_names, is_thing, config,
                         precision, device, frames_dir, ply, instances, num_queries, options,
-                        cameras_from_geometry,
                     )  # fmt: skip
                     names.extend(n for n, _ in chunk)
                     rss_trace.append((done, current_rss_mb()))
@@ -323,22 +312,20 @@ def stream_predict(
 
 
 def _process_chunk(
-    model, batch, memory, queries, class_logits, class_names, is_thing, config, precision, device,
+    model, batch, state: KeyframeState, class_logits, class_names, is_thing, config, precision, device,
     frames_dir: Path, ply: PlyAppender | None, instances: dict, num_queries: int,
-    options: StreamingOptions, cameras_from_geometry,
+    options: StreamingOptions,
 ) -> int:  # fmt: skip
     """Render, post-process and write one chunk; returns the number of frames written."""
     images = np.stack([img for _, img in batch])
     height, width = images.shape[1:3]
     with torch.inference_mode():
-        with precision.autocast():
-            out = model.render(_to_tensor(list(images), device), memory, queries)
-        g = out.geometry
-        points, local_points, conf = g.points[0].float(), g.local_points[0].float(), g.conf[0].float()
+        out = render_chunk(model, _to_tensor(list(images), device), state, precision.autocast)
+        points, local_points, conf = out.points, out.local_points, out.conf
         intrinsics, poses = cameras_from_geometry(local_points, points, conf)
-        mask_logits = out.segmentation.mask_logits[0].float().cpu()
+        mask_logits = out.mask_logits.float().cpu()
         depth_np = local_points[..., 2].cpu().numpy()
-        del out, g, local_points
+        del out, local_points
         result = segment_queries(class_logits, mask_logits, (height, width), class_names, is_thing, config)
     instance = _instance_ids(result, num_queries)
     points_np = points.cpu().numpy()

@@ -11,6 +11,7 @@ Images are always (B, N, 3, H, W) floats in [0, 1], H and W multiples of the pat
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,12 +21,15 @@ import numpy as np
 import torch
 from torch import nn
 
+from pano3d.backbones.all_to_all import AllToAllBackbone
 from pano3d.backbones.base import GeometryOutput
+from pano3d.backbones.online import OnlineBackbone
 from pano3d.errors import UserError
 from pano3d.heads.class_head import TextClassHead
 from pano3d.heads.head import Pano3DHead
 from pano3d.heads.mask_decoder import SegmentationOutput
 from pano3d.model.config import Pano3DConfig
+from pano3d.model.io import load_state_into, read_pano3d_folder, save_pano3d
 
 
 @dataclass
@@ -38,11 +42,7 @@ def build_backbone(config: Pano3DConfig) -> nn.Module:
     """The backbone module named by `config.backbone`, sized by `config.backbone_config`."""
     backbone_config = config.typed_backbone_config()
     if config.backbone == "online":
-        from pano3d.backbones.online import OnlineBackbone
-
         return OnlineBackbone(backbone_config)
-    from pano3d.backbones.all_to_all import AllToAllBackbone
-
     return AllToAllBackbone(backbone_config)
 
 
@@ -58,6 +58,9 @@ def _check_images(images: torch.Tensor) -> None:
 def _camera_flag(compute_cameras: bool) -> dict[str, bool]:
     # passed only when asked for, so backbones without the option still work
     return {"compute_cameras": True} if compute_cameras else {}
+
+
+PARAMETER_GROUPS = ("encoder", "geometry_decoder", "bridge", "segmentation")
 
 
 class Pano3D(nn.Module):
@@ -87,6 +90,26 @@ class Pano3D(nn.Module):
         """Backbone parameters outside the encoder: the geometry decoder and its 3D heads."""
         encoder_ids = {id(p) for p in self.encoder_parameters()}
         return [p for p in self.backbone.parameters() if id(p) not in encoder_ids]
+
+    def parameter_groups(self) -> dict[str, list[str]]:
+        """The model's named parameter groups -> parameter names (as in `named_parameters()`,
+        in that order): `encoder` (the frozen monocular encoder), `geometry_decoder` (the rest
+        of the backbone: geometry decoder, 3D heads, register tokens), `bridge` (the feature
+        bridge and upscaler, with the optional pixel stem and dense read-outs) and `segmentation`
+        (mask decoder and class head). Every parameter is in exactly one group."""
+        encoder = {id(p) for p in self.encoder_parameters()}
+        owners = [
+            (self.head, "bridge"),  # stem and dense read-outs; bridge and decoder are set below
+            (self.head.bridge, "bridge"),
+            (self.head.decoder, "segmentation"),
+            (self.backbone, "geometry_decoder"),
+        ]
+        group_of = {id(p): group for module, group in owners for p in module.parameters()}
+        group_of.update({i: "encoder" for i in encoder})
+        groups: dict[str, list[str]] = {name: [] for name in PARAMETER_GROUPS}
+        for name, param in self.named_parameters():
+            groups[group_of[id(param)]].append(name)
+        return groups
 
     def set_trainable(self, encoder: bool, decoder: bool, head: bool = True) -> None:
         """Set `requires_grad` per part (the paper: encoder frozen, decoder and head trained).
@@ -260,42 +283,49 @@ class Pano3D(nn.Module):
 
     # ----------------------------------------------------------------- prediction
     def predict(self, images, options=None, **kwargs):
-        """Images -> `Prediction` (labelled point cloud, cameras, label maps, query data).
+        """Deprecated: use `pano3d.predict(model, images, options=None, **kwargs)`.
 
-        images: a list of (H, W, 3) uint8 arrays, an (N, H, W, 3) uint8 array, file / folder / video
-        paths, or `InputFrames`. Keyword arguments set `PredictOptions` fields (keyframes,
-        render_chunk, resolution, device, precision, classes, ...).
+        Kept so that old code runs; the model package does not depend on inference otherwise.
         """
-        from dataclasses import replace
+        warnings.warn(
+            "Pano3D.predict is deprecated (the model no longer depends on inference); use "
+            "pano3d.predict(model, images, options=None, **kwargs)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        # deprecated shim: the model's only upward import (allow-listed in tests/test_import_graph.py)
+        from pano3d.inference.predictor import predict
 
-        from pano3d.inference.inputs import InputFrames, collect_inputs
-        from pano3d.inference.predictor import PredictOptions, Predictor
-
-        options = replace(options or PredictOptions(progress=False), **kwargs)
-        if isinstance(images, (str, Path)) or (
-            isinstance(images, (list, tuple)) and images and isinstance(images[0], (str, Path))
-        ):
-            images = collect_inputs([images] if isinstance(images, (str, Path)) else list(images))
-        elif not isinstance(images, InputFrames):
-            images = list(np.asarray(images)) if isinstance(images, np.ndarray) else list(images)
-        return Predictor(self, options).predict(images)
+        return predict(self, images, options, **kwargs)
 
     # ----------------------------------------------------------------- folders
     @classmethod
     def from_pretrained(
         cls, path_or_name: str | Path, device: str | torch.device = "cpu", head: Any = None
     ) -> Pano3D:
-        """Load a Pano3D folder, a backbone-only folder (fresh head from `head` or defaults) or a
-        shipped model name. See `pano3d.model.io.load_pano3d`."""
-        from pano3d.model.io import load_pano3d
-
-        return load_pano3d(path_or_name, device=device, head=head)
+        """Load a Pano3D folder, a backbone-only folder (fresh head from `head`, a `HeadConfig`, or
+        defaults) or a shipped model name (`pano3d.model.io.read_pano3d_folder`)."""
+        path, config, state, backbone_only = read_pano3d_folder(path_or_name, head)
+        with torch.device("meta"):  # no random init of weights that are overwritten anyway
+            backbone = build_backbone(config) if backbone_only else None
+            model = None if backbone_only else cls(config)
+        if backbone_only:
+            load_state_into(backbone, state, path)
+            return cls(config, backbone=backbone).to(device)
+        load_state_into(model, state, path)
+        return model.to(device)
 
     def save_pretrained(
         self, path: str | Path, dtype: torch.dtype | None = None, provenance: dict | None = None
     ) -> Path:
         """Write `path/config.json` + `path/model.safetensors` atomically; `dtype` (e.g.
         torch.bfloat16) stores the weights smaller, `provenance` records how they were made."""
-        from pano3d.model.io import save_pano3d
-
         return save_pano3d(self, path, dtype=dtype, provenance=provenance)
+
+
+def load_pano3d(
+    path_or_name: str | Path, device: str | torch.device = "cpu", head: Any = None
+) -> Pano3D:
+    """`Pano3D.from_pretrained(path_or_name, device, head)`: raises `UserError` for unknown names,
+    malformed folders, corrupt weights, or missing / unexpected / mis-shaped keys."""
+    return Pano3D.from_pretrained(path_or_name, device=device, head=head)
