@@ -18,7 +18,7 @@ from support.train_support import REPO, load_weights, run_cli, subprocess_env, t
 pytestmark = pytest.mark.slow
 
 
-def wait_for_checkpoint(run_dir, process, timeout=60.0):
+def wait_for_checkpoint(run_dir, process, timeout=300.0):  # generous: a loaded machine starts slowly
     deadline = time.monotonic() + timeout
     while not checkpoint_dirs(run_dir):
         assert process.poll() is None, process.stderr.read()
