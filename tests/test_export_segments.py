@@ -18,8 +18,9 @@ def test_segments_json_matches_point_cloud(tmp_path):
     for seg_id, segment in by_id.items():
         pts = cloud.xyz[cloud.instance == seg_id]
         assert segment["point_count"] == len(pts) > 0
-        np.testing.assert_allclose(segment["box_min"], pts.min(0), rtol=1e-6)
-        np.testing.assert_allclose(segment["box_max"], pts.max(0), rtol=1e-6)
+        lo, hi = np.percentile(pts.astype(np.float64), [1, 99], axis=0)  # robust to stray points
+        np.testing.assert_allclose(segment["box_min"], lo, rtol=1e-6)
+        np.testing.assert_allclose(segment["box_max"], hi, rtol=1e-6)
     assert by_id[2]["class_name"] == "chair" and by_id[2]["is_thing"] and not by_id[1]["is_thing"]
 
     coco = json.loads((tmp_path / "out" / "panoptic.json").read_text())

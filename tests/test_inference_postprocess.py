@@ -151,7 +151,9 @@ def test_segment_geometry_counts_and_boxes():
     ids = np.array([1, 0, 1, 1, 0])
     xyz = np.array([[0, 0, 0], [9, 9, 9], [1, 2, 3], [-1, 5, 0], [4, 4, 4]], float)
     out = segment_geometry(segments, ids, xyz)
-    assert out[0].point_count == 3 and out[0].box_min == [-1, 0, 0] and out[0].box_max == [1, 5, 3]
+    assert out[0].point_count == 3
+    np.testing.assert_allclose(out[0].box_min, [-0.98, 0.04, 0.0])  # 1st / 99th percentiles
+    np.testing.assert_allclose(out[0].box_max, [0.98, 4.94, 2.94])
     assert out[1].point_count == 0 and out[1].box_min is None
 
 
@@ -197,3 +199,29 @@ def test_device_option_gives_the_same_labels():
         np.testing.assert_array_equal(result.semantic, reference.semantic)
         np.testing.assert_array_equal(result.instance, reference.instance)
         assert [s.query_indices for s in result.segments] == [s.query_indices for s in reference.segments]
+
+
+def test_far_points_are_dropped_with_a_note_and_do_not_stretch_boxes():
+    """Issue 15: ~30 stray points per frame kilometres away made every segment box span kilometres."""
+    logits, masks = _scene()
+    n, h, w = 2, 24, 32
+    gen = np.random.default_rng(0)
+    points = gen.uniform(-2.0, 2.0, size=(n, h, w, 3)).astype(np.float32)
+    points[:, 2::16, 10::16] *= 4000.0  # the fixed-grid strays
+    points[1, 0, 0] = np.nan
+    outputs = ModelOutputs(
+        points=torch.from_numpy(points),
+        conf=torch.full((n, h, w), 3.0),
+        camera_poses=torch.eye(4).repeat(n, 1, 1),
+        intrinsics=torch.eye(3).repeat(n, 1, 1),
+        class_logits=logits,
+        mask_logits=masks.half(),
+    )
+    images = gen.integers(0, 255, size=(n, h, w, 3), dtype=np.uint8)
+    pred = build_prediction(outputs, images, ["a", "b"], CLASSES, IS_THING)
+    assert (pred.confidence == 0).sum() == 2 * 2 * 2 + 1
+    assert any("4 point(s)" in note or "8 point(s)" in note for note in pred.notes), pred.notes
+    assert any("1 pixel(s) had a non-finite" in note for note in pred.notes)
+    for segment in pred.segments:
+        if segment.box_min is not None:
+            assert np.all(np.abs(segment.box_min) <= 2.0) and np.all(np.abs(segment.box_max) <= 2.0)

@@ -60,3 +60,31 @@ def test_demo_runs_on_the_default_model(tmp_path, capsys):
     report = json.loads((out / "metrics.json").read_text())
     assert report["aggregate"]["iggt"]["miou2d"] > 0
     assert (out / "prediction" / "demo_0000" / "viewer.html").is_file()
+
+
+@pytest.mark.slow
+def test_no_far_points_and_every_point_at_its_own_depth(tmp_path):
+    """Issue 15: the shipped head put pixel (2, 10) of every 16x16 patch kilometres away."""
+    import numpy as np
+
+    from pano3d.inference.inputs import collect_inputs
+    from pano3d.inference.predictor import PredictOptions, Predictor
+
+    data = tmp_path / "scene"
+    argv = ["synth", str(data), "--scenes", "1", "--frames", "8", "--size", "160x160"]
+    assert main([*argv, "--seed", str(HELD_OUT_SEED), "--quiet"]) == 0
+    frames = collect_inputs(sorted(data.glob("*/color")))
+    prediction = Predictor(Pano3D.from_pretrained(NAME), PredictOptions(progress=False)).predict(frames)
+    kept = prediction.confidence > 0
+    xyz = prediction.points[kept]
+    assert kept.mean() > 0.99
+    assert np.linalg.norm(xyz - np.median(xyz, axis=0), axis=1).max() < 30.0  # a room, metres
+    world_to_camera = np.linalg.inv(prediction.camera_poses.astype(np.float64))
+    camera = np.einsum("nij,nhwj->nhwi", world_to_camera[:, :3, :3], prediction.points) + world_to_camera[
+        :, None, None, :3, 3
+    ]
+    error = np.abs(camera[..., 2] - prediction.depth) / prediction.depth
+    assert np.percentile(error[kept], 99.9) < 0.5
+    for segment in prediction.segments:
+        if segment.box_min is not None:
+            assert np.all(np.subtract(segment.box_max, segment.box_min) < 30.0), segment

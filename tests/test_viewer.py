@@ -132,3 +132,37 @@ def test_viewer_file_embeds_query_relevance(tmp_path):
     assert [q["text"] for q in document["queries"]] == ["a chair", "lamp"]
     assert document["queries"][0]["values"] != document["queries"][1]["values"]
     assert document["count"] == len(point_cloud(pred, 1.5))
+
+
+def _prediction_with_strays():
+    pred = make_prediction()
+    pred.points = pred.points.copy()
+    pred.points[:, 2::16, 10::16] *= 3000.0  # a few points kilometres away (issue 15)
+    return pred
+
+
+def test_viewer_frames_the_cloud_not_its_strays():
+    from pano3d.export.html_viewer import viewer_document
+
+    pred = _prediction_with_strays()
+    document = viewer_document(pred, point_cloud(pred, 1.0), "t", [])
+    xyz = point_cloud(make_prediction(), 1.0).xyz
+    radius = np.linalg.norm(xyz - np.median(xyz, axis=0), axis=1).max()
+    assert document["framing"]["radius"] <= radius
+    np.testing.assert_allclose(document["framing"]["center"], np.median(xyz, axis=0), atol=0.2)
+
+
+@pytest.mark.chromium
+def test_first_frame_shows_the_cloud_despite_strays(tmp_path):
+    page = tmp_path / "viewer.html"
+    pred = _prediction_with_strays()
+    page.write_text(viewer_html(pred, point_cloud(pred, 1.0)), encoding="utf-8")
+    with _chromium_or_skip() as browser:
+        browser.open(page.as_uri())
+        shot = np.asarray(browser.screenshot().convert("RGB")).astype(int)
+        height, width = shot.shape[:2]
+        band = shot[height // 4 : height * 3 // 4]  # between the panels
+        rows, cols = np.nonzero(np.abs(band - [0x15, 0x17, 0x1C]).sum(axis=-1) > 30)
+        assert len(cols) > 500
+        spread = np.percentile(cols, 95) - np.percentile(cols, 5)
+        assert spread > 0.3 * width, spread  # framed on the bounding sphere, the cloud was a dot

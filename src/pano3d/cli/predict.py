@@ -107,6 +107,11 @@ def check_device(device: str) -> None:
         raise UserError(f"--device {device!r}: allowed devices are cpu, cuda[:i] and mps")
 
 
+def _console_note(note: str) -> bool:
+    """The notes a user must see on the console: resizing, cropping and dropped points."""
+    return any(word in note for word in ("resized", "crop", "dropped", "disagreed", "padded"))
+
+
 def print_summary(prediction, out: Path, seconds: float) -> None:
     things = sum(1 for s in prediction.segments if s.is_thing)
     kept = int((prediction.confidence >= prediction.min_confidence).sum())
@@ -117,6 +122,7 @@ def print_summary(prediction, out: Path, seconds: float) -> None:
         ("time", f"{seconds:.1f} s"),
         ("output", str(out)),
     ]
+    rows += [("note", note) for note in prediction.notes if _console_note(note)]
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         sys.stdout.write(f"{key:<{width}}  {value}\n")

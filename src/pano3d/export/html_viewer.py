@@ -22,6 +22,7 @@ import numpy as np
 from pano3d.export.colors import NONE_COLOR, label_palette, viridis
 from pano3d.export.frustums import default_frustum_depth, frustum_segments
 from pano3d.export.pointcloud import PointCloud
+from pano3d.geometry.outliers import scene_sphere
 from pano3d.inference.prediction import Prediction
 
 DEFAULT_MAX_POINTS = 300_000
@@ -83,6 +84,7 @@ def viewer_document(
         top = float(values.max(initial=0.0))
         scaled = np.round(np.clip(values / top, 0, 1) * 255) if top > 0 else np.zeros(len(values))
         query_entries.append({"text": str(query.text), "values": _b64(scaled.astype(np.uint8)), "max": top})
+    centre, radius = scene_sphere(cloud.xyz)
     present = sorted(int(c) for c in np.unique(cloud.semantic) if c >= 0)
     shown = np.bincount(cloud.instance[cloud.instance > 0], minlength=top_segment + 1)
     return {
@@ -106,6 +108,7 @@ def viewer_document(
         ],
         "frame_names": list(prediction.frame_names),
         "first_camera": [float(v) for v in prediction.camera_poses[0].astype(np.float64).ravel()],
+        "framing": {"center": [float(v) for v in centre], "radius": radius},
         "frustums": _b64(frustums.astype("<f4")),
         "queries": query_entries,
     }

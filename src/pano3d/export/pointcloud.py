@@ -37,9 +37,10 @@ class PointCloud:
 
 
 def valid_points(prediction: Prediction, min_confidence: float) -> np.ndarray:
-    """(N, H, W) bool: finite points with confidence >= min_confidence."""
+    """(N, H, W) bool: finite points with confidence >= min_confidence (confidence 0 marks a point
+    dropped at prediction time, non-finite or far from the scene: never exported)."""
     finite = np.isfinite(prediction.points).all(axis=-1) & np.isfinite(prediction.confidence)
-    return finite & (prediction.confidence >= min_confidence)
+    return finite & (prediction.confidence >= min_confidence) & (prediction.confidence > 0)
 
 
 def point_cloud(prediction: Prediction, min_confidence: float) -> PointCloud:

@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 
 from pano3d.errors import NonFiniteError, UserError
+from pano3d.geometry.outliers import FAR_FACTOR, far_point_mask, robust_box
 from pano3d.inference.prediction import DEFAULT_MIN_CONFIDENCE, Prediction, Segment
 
 
@@ -300,15 +301,8 @@ def segment_geometry(segments: list[Segment], point_instance: np.ndarray, xyz: n
         if hi == lo:
             result.append(replace(segment, point_count=0, box_min=None, box_max=None))
             continue
-        pts = xyz[order[lo:hi]]
-        result.append(
-            replace(
-                segment,
-                point_count=int(hi - lo),
-                box_min=[float(v) for v in pts.min(axis=0)],
-                box_max=[float(v) for v in pts.max(axis=0)],
-            )
-        )
+        box_min, box_max = robust_box(xyz[order[lo:hi]])
+        result.append(replace(segment, point_count=int(hi - lo), box_min=box_min, box_max=box_max))
     return result
 
 
@@ -351,6 +345,7 @@ def build_prediction(
     bad = ~(np.isfinite(points).all(axis=-1) & np.isfinite(confidence))
     if depth is not None:
         bad |= ~np.isfinite(depth)
+    far = far_point_mask(points, ~bad) & ~bad
     if bad.all():
         raise NonFiniteError(
             "the model produced no finite 3D point (all NaN/inf); the checkpoint is corrupt or its "
@@ -363,6 +358,13 @@ def build_prediction(
             depth = depth.copy()
             depth[bad] = 0.0
         notes.append(f"{int(bad.sum())} pixel(s) had a non-finite 3D point or confidence and were dropped")
+    if far.any():  # kept in the arrays, never exported: confidence 0
+        confidence = confidence.copy()
+        confidence[far] = 0.0
+        notes.append(
+            f"{int(far.sum())} point(s) farther than {FAR_FACTOR:g} scene radii from the median point "
+            "were dropped"
+        )
     config = with_model_min_confidence(config, model=None)  # unset: the library default
     valid = confidence >= config.min_confidence
     segments = segment_geometry(result.segments, result.instance[valid], points[valid])

@@ -19,12 +19,8 @@ import torch
 from tqdm import tqdm
 
 from pano3d.errors import UserError
-from pano3d.geometry.cameras import (
-    camera_poses_from_pointmaps,
-    default_focal,
-    estimate_focal,
-    intrinsics_from_focal,
-)
+from pano3d.geometry.cameras import default_focal, estimate_focal, intrinsics_from_focal
+from pano3d.geometry.lifting import reconcile_points, robust_camera_poses
 from pano3d.inference.inputs import InputFrames
 from pano3d.inference.postprocess import (
     ModelOutputs,
@@ -96,7 +92,7 @@ def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor | Non
         intrinsics = intrinsics_from_focal(focal, height, width)
         if points is None:
             return intrinsics, None
-        poses = camera_poses_from_pointmaps(local_points.float(), points.float(), conf.float())
+        poses = robust_camera_poses(local_points.float(), points.float(), conf.float())
     return intrinsics, poses
 
 
@@ -198,6 +194,11 @@ class Predictor:
         local_points = torch.cat([lp for _, lp, _ in geometry_parts])
         conf = torch.cat([c for _, _, c in geometry_parts])
         intrinsics, poses = cameras_from_geometry(local_points, points, conf)
+        points, replaced = reconcile_points(local_points, points, poses)
+        if replaced:
+            notes.append(
+                f"{replaced} pixel(s) whose 3D point disagreed with their own depth were put at that depth"
+            )
         return ModelOutputs(
             points=points.cpu(),
             conf=conf.cpu(),

@@ -48,6 +48,7 @@ import torch
 
 from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
+from pano3d.geometry.lifting import reconcile_points
 from pano3d.inference.postprocess import PostprocessConfig, segment_queries, with_model_min_confidence
 from pano3d.inference.resize import crop_resize, online_target_size
 from pano3d.layers.onednn_linear import onednn_inference
@@ -336,6 +337,7 @@ def _process_chunk(
         g = out.geometry
         points, local_points, conf = g.points[0].float(), g.local_points[0].float(), g.conf[0].float()
         intrinsics, poses = cameras_from_geometry(local_points, points, conf)
+        points, _ = reconcile_points(local_points, points, poses)
         mask_logits = out.segmentation.mask_logits[0].float().cpu()
         depth_np = local_points[..., 2].cpu().numpy()
         del out, g, local_points

@@ -41,7 +41,11 @@
   const colorAttribute = new THREE.BufferAttribute(colorArray, 3, true);
   geometry.setAttribute("color", colorAttribute);
   geometry.computeBoundingSphere();
-  const sphere = geometry.boundingSphere || new THREE.Sphere(new THREE.Vector3(), 1);
+  // framing: median point and 95th-percentile radius computed in Python, so that a few stray points
+  // far away do not shrink the cloud to a dot (three.js keeps the exact sphere for its raycaster)
+  const sphere = data.framing
+    ? new THREE.Sphere(new THREE.Vector3(...data.framing.center), data.framing.radius)
+    : geometry.boundingSphere || new THREE.Sphere(new THREE.Vector3(), 1);
   const radius = Math.max(sphere.radius, 1e-3);
   const material = new THREE.PointsMaterial({ size: radius * 0.004, vertexColors: true, sizeAttenuation: true });
   const cloud = new THREE.Points(geometry, material);
