@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from cpu_capability import needs_bf16_autocast
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -29,15 +31,10 @@ def test_matmul_peak(tmp_path):
     assert set(record["gflops"]) == {"fp32", "bf16", "bf16_autocast"} and "load_average_before" in record
 
 
+@needs_bf16_autocast
 def test_bf16_leaves_the_demo_segmentation_unchanged(tmp_path):
     """The shipped model on the demo scene, fp32 vs bf16 autocast (measured: 99.90 % of the pixels
     keep their class, 2D mIoU 7.37 % vs 7.36 %; docs/performance.md §1)."""
-    import torch
-
-    from pano3d.train.autocast import probe_bf16
-
-    if not probe_bf16(torch.device("cpu")):
-        pytest.skip("no bf16 autocast on this CPU")
     out = tmp_path / "s.json"
     _run("bf16_segmentation.py", "--scenes", "1", "-o", str(out))
     (row,) = json.loads(out.read_text())["rows"]

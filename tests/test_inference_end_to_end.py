@@ -10,6 +10,7 @@ import torch
 import trimesh
 from PIL import Image
 
+from cpu_capability import bf16_autocast, skip_reason
 from pano3d.cli.main import main
 from pano3d.data.synth.generate import generate_scene
 from pano3d.inference.inputs import InputFrames
@@ -158,12 +159,11 @@ def test_export_threshold_follows_the_model_recommendation(assets):
 def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, precision, monkeypatch):
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.layers import onednn_linear
-    from pano3d.train.autocast import probe_bf16
 
     if not onednn_linear.onednn_linear_supported():
         pytest.skip("oneDNN linear unavailable")
-    if precision == "bf16" and not probe_bf16(torch.device("cpu")):
-        pytest.skip("no bf16 autocast on this CPU")
+    if precision == "bf16" and not bf16_autocast():
+        pytest.skip(skip_reason("bf16 CPU autocast"))
     scene = generate_scene(13, frames=5, size=(64, 48))
     model = Pano3D.from_pretrained(assets / "online")
     options = PredictOptions(resolution=64, precision=precision, render_chunk=4)

@@ -8,6 +8,7 @@ import pytest
 import torch
 from torch import nn
 
+from cpu_capability import needs_onednn_bf16
 from pano3d.layers import onednn_linear
 from pano3d.layers.onednn_linear import OneDNNLinear, clear_prepacked, restore_linears, use_onednn_linears
 
@@ -61,9 +62,8 @@ def test_non_contiguous_input_and_no_grad_mode(prepack):
 
 
 @needs_onednn
+@needs_onednn_bf16
 def test_bf16_autocast_matches_autocast_linear():
-    if not onednn_linear.onednn_linear_supported(torch.bfloat16):
-        pytest.skip("bf16 oneDNN linear unavailable")
     plain, packed = _pair()
     x = torch.randn(6, 48)
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
@@ -142,7 +142,7 @@ def test_other_dtypes_fall_back():
 
 
 @needs_onednn
-@pytest.mark.parametrize("dtype", [None, torch.bfloat16])
+@pytest.mark.parametrize("dtype", [None, pytest.param(torch.bfloat16, marks=needs_onednn_bf16)])
 def test_inference_context_prepacks_under_bf16_only_and_frees_on_exit(dtype):
     torch.manual_seed(2)
     model = nn.Sequential(nn.Linear(8, 8))

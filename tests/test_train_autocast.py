@@ -3,6 +3,7 @@ import contextlib
 import pytest
 import torch
 
+from cpu_capability import needs_bf16_autocast
 from pano3d.train import autocast as autocast_module
 from pano3d.train.autocast import probe_bf16, resolve_precision
 
@@ -31,9 +32,8 @@ def test_probe_result_rejects_wrong_dtype(monkeypatch):
     assert probe_bf16(CPU) is False  # matmul stays fp32 -> not bf16 autocast
 
 
+@needs_bf16_autocast
 def test_bf16_on_cpu_when_supported():
-    if not probe_bf16(CPU):
-        pytest.skip("this CPU build has no bf16 autocast")
     precision = resolve_precision("auto", CPU)
     assert precision.name == "bf16"
     with precision.autocast():
