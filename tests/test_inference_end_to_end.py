@@ -185,3 +185,30 @@ def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, preci
         scale = np.abs(plain.points).max()
         assert np.abs(fast.points - plain.points).max() <= 3e-2 * scale
         assert (fast.semantic == plain.semantic).mean() >= 0.95
+
+
+@pytest.mark.parametrize(
+    "model, extra", [("online", ["--resolution", "64"]), ("all_to_all", ["--max-pixels", "4000"])]
+)
+@pytest.mark.parametrize("portrait", [False, True])
+def test_every_photo_runs_whole_at_its_own_aspect_ratio(assets, tmp_path, capsys, model, extra, portrait):
+    """Issue 15: 16:9 photos lost 44 % of their width to a silent centre square (online backbone)."""
+    rng = np.random.default_rng(3)
+    size = (72, 128) if not portrait else (128, 72)
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    photos = [rng.integers(0, 255, (*size, 3), dtype=np.uint8) for _ in range(2)]
+    for i, photo in enumerate(photos):
+        Image.fromarray(photo).save(folder / f"p{i}.png")
+    out = tmp_path / "out"
+    argv = ["predict", str(folder), "-o", str(out), "--model", str(assets / model), "--quiet", *extra]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    pred = Prediction.load(out)
+    h, w = pred.images.shape[1:3]
+    assert (h > w) == portrait and abs(np.log((w / h) / (size[1] / size[0]))) < 0.2
+    assert f"resized whole (every pixel kept) 2 frame(s) to {w}x{h}" in printed
+    whole = np.asarray(Image.fromarray(photos[0]).resize((w, h), Image.Resampling.LANCZOS))
+    np.testing.assert_array_equal(pred.images[0], whole)  # the full width reaches the outputs
+    assert main([*argv, "--crop"]) == 0
+    assert "centre-cropped" in capsys.readouterr().out

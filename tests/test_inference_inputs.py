@@ -96,17 +96,43 @@ def test_video_round_trip(tmp_path):
 
 
 def test_target_sizes():
-    assert online_target_size(480, 640, 224) == (224, 224)
+    assert online_target_size(480, 640, 224, crop=True) == (224, 224)
     assert online_target_size(480, 640, 512) == (384, 512)
     assert online_target_size(640, 480, 512) == (512, 384)
     assert online_target_size(900, 1600, 512) == (288, 512)
+    assert online_target_size(1000, 1000, 512) == (512, 512)
+    assert online_target_size(1000, 1000, 512, crop=True) == (384, 512)  # official shapes only
     h, w = all_to_all_target_size(968, 1296)
     assert h % 14 == 0 and w % 14 == 0 and h * w <= 255_000
     assert abs(w / h - 1296 / 968) < 0.1
 
 
+@pytest.mark.parametrize("shape", [(378, 672), (672, 378), (480, 640), (1080, 1920), (4000, 3000), (99, 400)])
+@pytest.mark.parametrize("resolution, patch", [(160, 16), (224, 16), (64, 8)])
+def test_online_sizes_keep_the_aspect_ratio_on_the_same_token_budget(shape, resolution, patch):
+    """Issue 15: the online model ran on a centre square (16:9 photos lost 44 % of their width)."""
+    height, width = shape
+    h, w = online_target_size(height, width, resolution, patch)
+    assert h % patch == 0 and w % patch == 0
+    budget = (resolution // patch) ** 2
+    assert 0.8 * budget <= (h // patch) * (w // patch) <= budget
+    assert abs(np.log((w / h) / (width / height))) <= np.log(1 + 1.5 * patch / min(h, w))
+    assert (h > w) == (height > width) or h == w
+
+
+def test_prepare_frames_keeps_every_pixel_unless_asked_to_crop(rgb):
+    height, width = rgb.shape[:2]
+    frames, boxes, notes = prepare_frames([rgb], (16, 24))
+    assert frames.shape == (1, 16, 24, 3) and boxes == [(0, 0, width, height)]
+    assert notes[0].startswith("resized whole (every pixel kept) 1 frame(s) to 24x16")
+    wanted = np.asarray(Image.fromarray(rgb).resize((24, 16), Image.Resampling.LANCZOS))
+    np.testing.assert_array_equal(frames[0], wanted)
+    _, boxes, notes = prepare_frames([rgb], (16, 16), crop=True)
+    assert boxes[0] != (0, 0, width, height) and "centre-cropped" in " ".join(notes)
+
+
 def test_prepare_frames_crops_mixed_sizes(rgb):
-    frames, boxes, notes = prepare_frames([rgb, rgb.transpose(1, 0, 2).copy()], (32, 32))
+    frames, boxes, notes = prepare_frames([rgb, rgb.transpose(1, 0, 2).copy()], (32, 32), crop=True)
     assert frames.shape == (2, 32, 32, 3)
     assert boxes[0] == (10, 0, 50, 40) and boxes[1] == (0, 10, 40, 50)
     assert "centre-cropped" in " ".join(notes)

@@ -32,6 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--render-chunk", type=int, default=8, help="frames rendered per call")
     parser.add_argument("--resolution", type=int, help="online backbone input size (224, 512, ...)")
     parser.add_argument("--max-pixels", type=int, default=255_000, help="all-to-all pixel budget per frame")
+    parser.add_argument(
+        "--crop",
+        action="store_true",
+        help="centre-crop frames (online backbone: to a square) instead of resizing them whole",
+    )
     parser.add_argument("--max-frames", type=int, help="use at most this many frames")
     parser.add_argument("--every", type=int, default=1, help="keep every k-th image / video frame")
     parser.add_argument("--fps", type=float, help="resample videos to this many frames per second")
@@ -75,6 +80,7 @@ def build_options(args: argparse.Namespace):
         precision=args.dtype,
         classes=args.classes,
         progress=not args.quiet,
+        crop=args.crop,
         postprocess=post,
     )
 
@@ -109,7 +115,7 @@ def check_device(device: str) -> None:
 
 def _console_note(note: str) -> bool:
     """The notes a user must see on the console: resizing, cropping and dropped points."""
-    return any(word in note for word in ("resized", "crop", "dropped", "disagreed", "padded"))
+    return any(word in note for word in ("resized", "crop", "stretched", "dropped", "disagreed"))
 
 
 def print_summary(prediction, out: Path, seconds: float) -> None:

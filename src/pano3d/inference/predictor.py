@@ -45,6 +45,7 @@ class PredictOptions:
     max_tokens_all_to_all: refuse all-to-all requests above this many tokens (global attention).
     precision: "auto" = bf16 autocast where the device supports it, else fp32.
     classes: a class set name or file replacing the model's classes (open vocabulary), or None.
+    crop: centre-crop frames (online: to R x R) instead of resizing them whole (`inference.resize`).
     """
 
     keyframes: int = 20
@@ -56,6 +57,7 @@ class PredictOptions:
     precision: Precision = "auto"
     classes: str | None = None
     progress: bool = True
+    crop: bool = False
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
 
     def validate(self) -> None:
@@ -140,7 +142,7 @@ class Predictor:
             resolution = (
                 self.model.default_resolution if self.options.resolution is None else self.options.resolution
             )
-            return online_target_size(height, width, resolution, self.model.patch_size)
+            return online_target_size(height, width, resolution, self.model.patch_size, self.options.crop)
         return all_to_all_target_size(height, width, self.options.max_pixels, self.model.patch_size)
 
     # ------------------------------------------------------------------ running
@@ -154,7 +156,7 @@ class Predictor:
         if not images:
             raise UserError("no frames to predict on")
         size = self.target_size(*images[0].shape[:2])
-        resized, _, resize_notes = prepare_frames(images, size)
+        resized, _, resize_notes = prepare_frames(images, size, self.options.crop)
         notes += resize_notes
         if len(resized) == 1:
             notes.append("single view: the reconstruction is monocular (one pointmap, identity pose)")

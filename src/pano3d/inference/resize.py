@@ -1,11 +1,18 @@
 """Resizing frames for each backbone, keeping track of what was done.
 
-- Online (MUSt3R family): `resolution=224` gives 224x224 (centre-crop to square); `resolution=512`
-  picks, from the first frame's aspect ratio, the nearest of 512x{384,336,288,256,160} (portrait:
-  swapped); any other value R gives RxR rounded to the patch size (our small models).
+By default every frame is resized whole, at its own aspect ratio: no pixel is lost.
+
+- Online (MUSt3R family): `resolution=512` gives a long side of 512 and the short side of the
+  first frame's aspect ratio rounded to the patch size p (with `crop`: the nearest of the official
+  MUSt3R training shapes 512x{384,336,288,256,160}; portrait: swapped); any other value R spends
+  the token budget of an RxR input, (R/p)^2 patches, on the frame's own aspect ratio (landscape
+  or portrait, both sides multiples of p).
 - All-to-all (Pi3 family): the first frame's aspect ratio at most `max_pixels` pixels, both sides
   multiples of 14.
-All frames are centre-cropped to the chosen aspect ratio and resized to one common size.
+
+Both sides must be patch multiples, so the frame's aspect ratio is kept to within a patch. With
+`crop=True` (`--crop`) the online backbone takes R x R (the official MUSt3R-224 input), and every
+frame is centre-cropped to the chosen aspect ratio before it is resized.
 """
 
 from __future__ import annotations
@@ -22,7 +29,9 @@ MAX_RESOLUTION = 4096  # online backbone side, pixels
 MAX_PIXELS = 4096 * 4096  # all-to-all pixel budget per frame
 
 
-def online_target_size(height: int, width: int, resolution: int = 224, patch: int = 16) -> tuple[int, int]:
+def online_target_size(
+    height: int, width: int, resolution: int = 224, patch: int = 16, crop: bool = False
+) -> tuple[int, int]:
     """(H, W) for the online backbone; see the module docstring. UserError outside [patch, 4096]."""
     if not patch <= resolution <= MAX_RESOLUTION:
         raise UserError(
@@ -33,10 +42,32 @@ def online_target_size(height: int, width: int, resolution: int = 224, patch: in
         portrait = height > width
         long_side, short_side = (height, width) if portrait else (width, height)
         aspect = short_side / long_side
-        best = min(MUST3R_512_HEIGHTS, key=lambda h: abs(h / 512 - aspect))
-        return (512, best) if portrait else (best, 512)
-    side = max(patch, int(round(resolution / patch)) * patch)
-    return side, side
+        if crop:
+            short = min(MUST3R_512_HEIGHTS, key=lambda h: abs(h / 512 - aspect))
+        else:
+            short = max(patch, int(round(512 * aspect / patch)) * patch)
+        return (512, short) if portrait else (short, 512)
+    side = max(1, int(round(resolution / patch)))
+    if crop:
+        return side * patch, side * patch
+    return token_budget_size(height, width, side * side, patch)
+
+
+def token_budget_size(height: int, width: int, tokens: int, patch: int) -> tuple[int, int]:
+    """(H, W), multiples of `patch`, with between 80 % and 100 % of `tokens` patches (fewer only
+    when nothing else fits) and the aspect ratio nearest to width / height (ties: more patches)."""
+    aspect = width / height
+    best = None
+    for rows in range(1, tokens + 1):
+        widest = tokens // rows
+        if widest < 1:
+            break
+        ideal = rows * aspect
+        for cols in {min(widest, max(1, math.floor(ideal))), min(widest, max(1, math.ceil(ideal)))}:
+            key = (rows * cols < 0.8 * tokens, abs(math.log(cols / rows / aspect)), -rows * cols)
+            if best is None or key < best[0]:
+                best = (key, rows, cols)
+    return best[1] * patch, best[2] * patch
 
 
 def all_to_all_target_size(
@@ -74,28 +105,54 @@ def crop_resize(image: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, t
         new_h = max(1, int(round(w / target_aspect)))
         top = (h - new_h) // 2
         box = (0, top, w, top + new_h)
-    pil = Image.fromarray(image).crop(box)
-    if pil.size != (target_w, target_h):
-        pil = pil.resize((target_w, target_h), Image.Resampling.LANCZOS)
-    return np.asarray(pil), box
+    return _resize(image, box, size), box
+
+
+def _resize(image: np.ndarray, box: tuple[int, int, int, int], size: tuple[int, int]) -> np.ndarray:
+    pil = Image.fromarray(image)
+    if box != (0, 0, image.shape[1], image.shape[0]):
+        pil = pil.crop(box)
+    if pil.size != (size[1], size[0]):
+        pil = pil.resize((size[1], size[0]), Image.Resampling.LANCZOS)
+    return np.asarray(pil)
+
+
+def fit_frame(
+    image: np.ndarray, size: tuple[int, int], crop: bool = False
+) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """(H, W, 3) uint8 -> (size[0], size[1], 3): the whole frame resized, or with `crop` centre-cropped
+    to the aspect ratio of `size` first. Returns it and the box of input pixels used."""
+    if crop:
+        return crop_resize(image, size)
+    box = (0, 0, image.shape[1], image.shape[0])
+    return _resize(image, box, size), box
 
 
 def prepare_frames(
-    images: list[np.ndarray], size: tuple[int, int]
+    images: list[np.ndarray], size: tuple[int, int], crop: bool = False
 ) -> tuple[np.ndarray, list[tuple[int, int, int, int]], list[str]]:
-    """Crop/resize every frame to `size`. Returns (N, H, W, 3) uint8, crop boxes, notes."""
+    """Resize every frame to `size` (see `fit_frame`). Returns (N, H, W, 3) uint8, the boxes of input
+    pixels used, and notes saying what was done (shown on the console)."""
     out, boxes, notes = [], [], []
+    first_aspect = images[0].shape[1] / images[0].shape[0]
     for i, image in enumerate(images):
-        resized, box = crop_resize(image, size)
+        resized, box = fit_frame(image, size, crop)
         out.append(resized)
         boxes.append(box)
         h, w = image.shape[:2]
         if box != (0, 0, w, h):
-            notes.append(f"frame {i}: centre-cropped {w}x{h} to {box[2] - box[0]}x{box[3] - box[1]}")
+            notes.append(f"frame {i}: centre-cropped {w}x{h} to {box[2] - box[0]}x{box[3] - box[1]} (--crop)")
+        elif abs(math.log((w / h) / first_aspect)) > 0.05:
+            notes.append(
+                f"frame {i}: {w}x{h} stretched to {size[1]}x{size[0]} (aspect ratio {w / h:.2f} -> "
+                f"{size[1] / size[0]:.2f}: frames of different shapes share the first one's size)"
+            )
     sizes = {img.shape[:2] for img in images}
+    how = "centre-cropped and resized" if crop else "resized whole (every pixel kept)"
     notes.insert(
         0,
-        f"resized {len(images)} frames to {size[1]}x{size[0]}"
+        f"{how} {len(images)} frame(s) to {size[1]}x{size[0]} (aspect ratio {first_aspect:.2f} -> "
+        f"{size[1] / size[0]:.2f})"
         + (f" (input sizes: {', '.join(f'{w}x{h}' for h, w in sorted(sizes))})" if len(sizes) < 6 else ""),
     )
     return np.stack(out), boxes, notes

@@ -28,8 +28,8 @@ Per chunk, the panoptic filters (mask threshold, overlap filter) run on that chu
 Frames: any iterable of (H, W, 3) uint8 arrays or of (name, array) pairs, e.g. `FrameFiles` (decodes
 one file at a time) or a generator. Keyframes are taken from it by index when it supports
 `__getitem__` and `__len__`; for a plain iterator pass `keyframe_frames` (the keyframe images
-themselves). Every frame is centre-cropped / resized to the backbone's working size
-(`pano3d.inference.resize`).
+themselves). Every frame is resized whole (centre-cropped first with `crop`) to the backbone's
+working size (`pano3d.inference.resize`).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
 from pano3d.geometry.lifting import reconcile_points
 from pano3d.inference.postprocess import PostprocessConfig, segment_queries, with_model_min_confidence
-from pano3d.inference.resize import crop_resize, online_target_size
+from pano3d.inference.resize import fit_frame, online_target_size
 from pano3d.layers.onednn_linear import onednn_inference
 from pano3d.utils.atomic import atomic_dir
 
@@ -128,6 +128,7 @@ class StreamingOptions:
     write_npz: bool = True
     write_ply: bool = True
     compress_npz: bool = False
+    crop: bool = False  # centre-crop instead of resizing every frame whole (`inference.resize`)
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
     on_chunk: Callable[[int, int], None] | None = None  # called with (frames done, rss MiB)
 
@@ -141,6 +142,7 @@ class StreamingOptions:
             "precision": options.precision,
             "device": options.device,
             "postprocess": options.postprocess,
+            "crop": options.crop,
         }
         return cls(**{**shared, **overrides})
 
@@ -240,9 +242,9 @@ def stream_predict(
             raise UserError("no keyframes to predict on")
         first = key_items[0][1]
         resolution = options.resolution or model.default_resolution
-        size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size)
+        size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size, options.crop)
         with torch.inference_mode(), precision.autocast():
-            key_tensor = _to_tensor([crop_resize(img, size)[0] for _, img in key_items], device)
+            key_tensor = _to_tensor([fit_frame(img, size, options.crop)[0] for _, img in key_items], device)
             memory, update = model.update(key_tensor)
         queries = update.segmentation.queries
         class_logits = update.segmentation.class_logits[0].float().cpu()
@@ -281,7 +283,7 @@ def stream_predict(
                     if name in used:
                         name = f"{name}_{index:06d}"
                     used.add(name)
-                    batch.append((name, crop_resize(image, size)[0]))
+                    batch.append((name, fit_frame(image, size, options.crop)[0]))
                     if len(batch) == options.chunk:
                         done = flush(batch, done)
                         batch = []
