@@ -25,6 +25,7 @@ from pano3d.utils.machine import machine_info
 
 def compare_scene(model, scene, precision_names=("fp32", "bf16")) -> dict:
     from pano3d.eval.semantic import evaluate_labels
+    from pano3d.geometry.outliers import scene_sphere
     from pano3d.inference.predictor import PredictOptions, Predictor
 
     runs, seconds = {}, {}
@@ -42,13 +43,17 @@ def compare_scene(model, scene, precision_names=("fp32", "bf16")) -> dict:
         predicted = np.where(run.semantic >= 0, to_scene[np.clip(run.semantic, 0, None)], -1)
         classes = range(len(scene.class_names))
         miou[name] = evaluate_labels(scene.semantic, predicted, classes, scene.class_names).miou
-    scale = float(np.abs(a.points).max()) or 1.0
+    # relative to the scene radius (95th-percentile distance to the median point), not to the
+    # farthest point: a few stray points would make any error look small
+    scale = scene_sphere(a.points.reshape(-1, 3))[1]
+    error = np.linalg.norm(a.points - b.points, axis=-1) / scale
     return {
         "scene": scene.name,
         "pixels": int(a.semantic.size),
         "semantic_agreement": float((a.semantic == b.semantic).mean()),
         "instance_agreement": float((a.instance == b.instance).mean()),
-        "points_max_rel_err": float(np.abs(a.points - b.points).max() / scale),
+        "points_rel_err_p99": float(np.percentile(error, 99)),
+        "points_rel_err_max": float(error.max()),
         "miou2d": miou,
         "seconds": seconds,
     }
@@ -82,7 +87,7 @@ def main() -> None:
         row = compare_scene(model, scene)
         rows.append(row)
         cells = [f"{100 * row['semantic_agreement']:.2f}%", f"{100 * row['instance_agreement']:.2f}%"]
-        cells += [f"{row['points_max_rel_err']:.1e}"]
+        cells += [f"{row['points_rel_err_p99']:.1e}"]
         cells += [f"{100 * row['miou2d'][p]:.1f}%" for p in ("fp32", "bf16")]
         print(f"{row['scene']:<12}" + "".join(f"{c:>11}" for c in cells))
     out = Path(args.output)

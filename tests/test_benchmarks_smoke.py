@@ -40,7 +40,7 @@ def test_bf16_leaves_the_demo_segmentation_unchanged(tmp_path):
     (row,) = json.loads(out.read_text())["rows"]
     assert row["semantic_agreement"] >= 0.995 and row["instance_agreement"] >= 0.995
     assert abs(row["miou2d"]["fp32"] - row["miou2d"]["bf16"]) <= 0.005
-    assert row["points_max_rel_err"] <= 1e-2
+    assert row["points_rel_err_p99"] <= 1e-2
 
 
 def test_prepack_speed_tiny(tmp_path):
