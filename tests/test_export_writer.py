@@ -30,6 +30,9 @@ def test_every_output_is_written(tmp_path):
     assert sorted(p.name for p in (out / "semantic").iterdir()) == ["b.png", "b_1.png", "x_y.png"]
     assert len(list((out / "overlay").glob("*.jpg"))) == FRAMES
     assert {p.name for p in (out / "colmap" / "sparse" / "0").iterdir()} == {
+        "cameras.bin",
+        "images.bin",
+        "points3D.bin",
         "cameras.txt",
         "images.txt",
         "points3D.txt",

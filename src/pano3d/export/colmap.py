@@ -1,10 +1,12 @@
-"""COLMAP text model: colmap/sparse/0/{cameras,images,points3D}.txt + colmap/images/.
+"""COLMAP model: colmap/sparse/0/{cameras,images,points3D}.{txt,bin} + colmap/images/.
 
 One PINHOLE camera per frame. COLMAP puts the centre of the top-left pixel at (0.5, 0.5) while
 pano3d's intrinsics put it at (0, 0), so the principal point is written shifted by +0.5.
-images.txt holds world-to-camera rotations as quaternions (qw qx qy qz, Hamilton, R = R(q)) and
-translations t, with x_cam = R x_world + t; the 2D point line of each image is left empty.
-points3D.txt holds a subsample of the confidence-filtered cloud with empty tracks.
+images holds world-to-camera rotations as quaternions (qw qx qy qz, Hamilton, R = R(q)) and
+translations t, with x_cam = R x_world + t, and each frame's 2D observations; points3D holds a
+subsample of the confidence-filtered cloud, each point with its track (its own pixel, and the
+pixels of other frames that see it at their predicted depth: `pano3d.export.colmap_tracks`) and
+its mean reprojection error. The text and binary models hold the same data.
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from pano3d.export.pointcloud import PointCloud
+from pano3d.export.colmap_binary import ColmapModel, write_binary
+from pano3d.export.colmap_tracks import PIXEL_CENTRE, build_tracks
+from pano3d.export.pointcloud import PointCloud, valid_points
 from pano3d.inference.prediction import Prediction
 
 
@@ -62,38 +66,86 @@ def _orthonormal(rotation: np.ndarray) -> np.ndarray:
     return fixed
 
 
-def write_colmap(prediction: Prediction, out_dir: Path, stems: list[str], cloud: PointCloud) -> None:
-    """Write the COLMAP model and the frames (PNG) under out_dir/colmap/."""
-    sparse = out_dir / "colmap" / "sparse" / "0"
-    images_dir = out_dir / "colmap" / "images"
-    sparse.mkdir(parents=True, exist_ok=True)
-    images_dir.mkdir(parents=True, exist_ok=True)
+def colmap_model(prediction: Prediction, stems: list[str], cloud: PointCloud) -> ColmapModel:
+    """The model of `prediction` with the points of `cloud` and their tracks."""
     height, width = prediction.images.shape[1:3]
+    poses = np.asarray(prediction.camera_poses, np.float64).copy()
+    qvec, tvec = [], []
+    for pose in poses:
+        pose[:3, :3] = _orthonormal(pose[:3, :3])
+        w2c_rotation = pose[:3, :3].T
+        qvec.append(rotation_to_quaternion(w2c_rotation))
+        tvec.append(-w2c_rotation @ pose[:3, 3])
+    K = prediction.intrinsics.astype(np.float64)
+    params = np.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2] + PIXEL_CENTRE, K[:, 1, 2] + PIXEL_CENTRE], axis=1)
+    kept = valid_points(prediction, prediction.min_confidence)
+    depth = prediction.depth
+    if depth is None:  # camera z of the global points
+        w2c = np.linalg.inv(poses)
+        depth = np.einsum("nj,nhwj->nhw", w2c[:, 2, :3], prediction.points) + w2c[:, None, None, 2, 3]
+    tracks = build_tracks(cloud.xyz, cloud.source_index, poses, K, depth, kept)
+    return ColmapModel(
+        width=width,
+        height=height,
+        params=params,
+        qvec=np.asarray(qvec),
+        tvec=np.asarray(tvec),
+        names=[f"{stem}.png" for stem in stems],
+        xyz=cloud.xyz.astype(np.float64),
+        rgb=cloud.rgb,
+        error=tracks.point_errors(len(cloud)),
+        obs_image=tracks.frame,
+        obs_point=tracks.point,
+        obs_xy=tracks.xy,
+    )
+
+
+def _text_files(model: ColmapModel) -> dict[str, list[str]]:
     cameras = [
         "# Camera list with one line of data per camera:",
         "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
     ]
+    for i, (fx, fy, cx, cy) in enumerate(model.params, start=1):
+        cameras.append(f"{i} PINHOLE {model.width} {model.height} {fx:.10g} {fy:.10g} {cx:.10g} {cy:.10g}")
     images = [
         "# Image list with two lines of data per image:",
         "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
         "#   POINTS2D[] as (X, Y, POINT3D_ID)",
     ]
-    for i, (pose, K, stem) in enumerate(zip(prediction.camera_poses, prediction.intrinsics, stems), start=1):
-        fx, fy, cx, cy = (float(v) for v in (K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5))
-        cameras.append(f"{i} PINHOLE {width} {height} {fx:.10g} {fy:.10g} {cx:.10g} {cy:.10g}")
-        w2c_rotation = _orthonormal(pose[:3, :3].astype(np.float64)).T
-        translation = -w2c_rotation @ pose[:3, 3].astype(np.float64)
-        qw, qx, qy, qz = rotation_to_quaternion(w2c_rotation)
-        tx, ty, tz = translation
-        name = f"{stem}.png"
-        images.append(f"{i} {qw:.12g} {qx:.12g} {qy:.12g} {qz:.12g} {tx:.12g} {ty:.12g} {tz:.12g} {i} {name}")
-        images.append("")
-        Image.fromarray(prediction.images[i - 1]).save(images_dir / name)
+    starts = model.image_blocks()
+    for i, name in enumerate(model.names):
+        pose = " ".join(f"{v:.12g}" for v in (*model.qvec[i], *model.tvec[i]))
+        images.append(f"{i + 1} {pose} {i + 1} {name}")
+        block = slice(starts[i], starts[i + 1])
+        values = np.column_stack([model.obs_xy[block], model.obs_point[block] + 1]).ravel().tolist()
+        images.append(" ".join(["%.6f %.6f %d"] * (len(values) // 3)) % tuple(values))  # noqa: UP031
     points = [
         "# 3D point list with one line of data per point:",
-        "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[]",
+        "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
     ]
-    for j, (xyz, rgb) in enumerate(zip(cloud.xyz.astype(np.float64), cloud.rgb), start=1):
-        points.append(f"{j} {xyz[0]:.7g} {xyz[1]:.7g} {xyz[2]:.7g} {rgb[0]} {rgb[1]} {rgb[2]} 0")
-    for name, lines in (("cameras.txt", cameras), ("images.txt", images), ("points3D.txt", points)):
+    by_point = np.argsort(model.obs_point, kind="stable")
+    track = np.column_stack([model.obs_image[by_point] + 1, model.point2d_index()[by_point]]).ravel()
+    bounds = 2 * np.searchsorted(model.obs_point[by_point], np.arange(len(model.xyz) + 1))
+    pairs = (" ".join(["%d"] * len(track)) % tuple(track.tolist())).split(" ")  # noqa: UP031
+    # one %-format call per line or per image: 3x faster than f-strings on 10^6 observations
+    bounds = bounds.tolist()
+    rows = zip(model.xyz.tolist(), model.rgb.tolist(), model.error.tolist(), bounds, bounds[1:])
+    for j, (xyz, rgb, error, lo, hi) in enumerate(rows, start=1):
+        head = "%d %.7g %.7g %.7g %d %d %d %.6g " % (j, *xyz, *rgb, error)  # noqa: UP031
+        points.append(head + " ".join(pairs[lo:hi]))
+    return {"cameras.txt": cameras, "images.txt": images, "points3D.txt": points}
+
+
+def write_colmap(prediction: Prediction, out_dir: Path, stems: list[str], cloud: PointCloud) -> ColmapModel:
+    """Write the COLMAP model (text and binary) and the frames (PNG) under out_dir/colmap/."""
+    sparse = out_dir / "colmap" / "sparse" / "0"
+    images_dir = out_dir / "colmap" / "images"
+    sparse.mkdir(parents=True, exist_ok=True)
+    images_dir.mkdir(parents=True, exist_ok=True)
+    model = colmap_model(prediction, stems, cloud)
+    for image, name in zip(prediction.images, model.names):
+        Image.fromarray(image).save(images_dir / name)
+    for name, lines in _text_files(model).items():
         (sparse / name).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_binary(model, sparse)
+    return model
