@@ -28,9 +28,10 @@ def test_label_pngs_reread_with_pillow(tmp_path):
         instance = np.asarray(instance_img).astype(np.int64)
         assert instance_img.mode.startswith("I;16") or instance_img.mode == "I"
         ids = instance % 1000
-        np.testing.assert_array_equal(ids, pred.instance[frame])
-        labelled = ids > 0
-        expected_label = np.vectorize(lambda i: class_of_segment[i] + 1)(ids[labelled])
+        things = np.isin(pred.instance[frame], [s.id for s in pred.segments if s.is_thing])
+        np.testing.assert_array_equal(ids, np.where(things, pred.instance[frame], 0))  # stuff: no instance
+        labelled = pred.instance[frame] > 0
+        expected_label = np.vectorize(lambda i: class_of_segment[i] + 1)(pred.instance[frame][labelled])
         np.testing.assert_array_equal(instance[labelled] // 1000, expected_label)
 
         panoptic = np.asarray(Image.open(tmp_path / "panoptic" / f"{stem}.png").convert("RGB"))
@@ -65,3 +66,44 @@ def test_overlay_blends_only_labelled_pixels_and_darkens_boundaries():
     np.testing.assert_array_equal(out[:, 0], image[:, 0])
     assert (out[:, 5] != image[:, 5]).any(axis=-1).all()
     assert (out[:, 2].astype(int).sum(-1) < out[:, 0].astype(int).sum(-1)).all()  # boundary column
+
+
+def test_scannet_class_sets_write_benchmark_ids_and_no_instance_for_stuff(tmp_path):
+    """Issue 15: desk was written as 13 (class index + 1), ScanNet says 14; refrigerator 15 vs 24."""
+    import json
+    from dataclasses import replace
+
+    from pano3d.classes import load_class_set
+    from pano3d.export.writer import ExportOptions, write_outputs
+
+    scannet = load_class_set("scannet20")
+    names = list(scannet.names)
+    pred = make_prediction()
+    desk, fridge = names.index("desk"), names.index("refrigerator")
+    segments = [
+        replace(pred.segments[0], class_id=0, class_name="wall"),
+        replace(pred.segments[1], class_id=desk, class_name="desk"),
+        replace(pred.segments[2], class_id=fridge, class_name="refrigerator"),
+    ]
+    semantic = np.where(pred.semantic == 1, desk, np.where(pred.semantic == 2, fridge, pred.semantic))
+    logits = np.zeros((4, len(names) + 1), np.float32)
+    thing = np.asarray(scannet.thing_mask)
+    pred = replace(
+        pred, class_names=names, is_thing=thing, segments=segments, semantic=semantic,
+        query_class_logits=logits,
+    )
+    out = write_outputs(pred, tmp_path / "out", ExportOptions(glb=False, colmap=False, viewer=False))
+    png = np.asarray(Image.open(out / "instance" / "frame_001.png")).astype(np.int64)
+    assert png[10, 10] == 14 * 1000 + 2 and png[8, 30] == 24 * 1000 + 3
+    assert png[25, 5] == 1 * 1000  # wall: stuff, label only
+    coco = json.loads((out / "panoptic.json").read_text())
+    by_id = {s["id"]: s["category_id"] for s in coco["annotations"][1]["segments_info"]}
+    assert by_id == {1: 1, 2: 14, 3: 24}
+    assert [c["id"] for c in coco["categories"]] == list(scannet.ids)
+    assert {"id", "name", "isthing", "supercategory", "color"} <= set(coco["categories"][0])
+    assert [(i["id"], i["width"], i["height"]) for i in coco["images"]] == [
+        (a["image_id"], 40, 32) for a in coco["annotations"]
+    ]
+    segments = json.loads((out / "segments.json").read_text())
+    assert segments["category_ids"] == "scannet20"
+    assert segments["classes"][desk]["category_id"] == 14

@@ -58,3 +58,14 @@ def test_viridis_end_points():
     )
     colors = confidence_colors(np.array([1.0, 2.0, 4.0, 8.0]))
     assert (colors[0] == [68, 1, 84]).all() and (colors[-1] == [253, 231, 37]).all()
+
+
+def test_point_labels_are_the_panoptic_labelling_of_segments_json():
+    """Issue 15: 32 % of the points said "cabinet" while no segment was a cabinet."""
+    pred = make_prediction()
+    pred.semantic = np.full_like(pred.semantic, 2)  # the marginal semantic map disagrees everywhere
+    cloud = point_cloud(pred, 1.0)
+    by_id = {s.id: s.class_id for s in pred.segments}
+    expected = np.array([by_id.get(int(i), -1) for i in cloud.instance])
+    np.testing.assert_array_equal(cloud.semantic, expected)
+    assert (cloud.semantic == -1).sum() == (cloud.instance == 0).sum() > 0

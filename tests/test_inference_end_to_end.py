@@ -212,3 +212,17 @@ def test_every_photo_runs_whole_at_its_own_aspect_ratio(assets, tmp_path, capsys
     np.testing.assert_array_equal(pred.images[0], whole)  # the full width reaches the outputs
     assert main([*argv, "--crop"]) == 0
     assert "centre-cropped" in capsys.readouterr().out
+
+
+def test_rerun_keeps_user_files_unless_overwrite_and_an_empty_cloud_is_an_error(assets, tmp_path, capsys):
+    out = tmp_path / "out"
+    _predict(assets, "online", out, "--resolution", "64")
+    (out / "my_notes.txt").write_text("keep me")
+    argv = ["predict", str(assets / "images"), "-o", str(out), "--model", str(assets / "online")]
+    argv += ["--quiet", "--resolution", "64", "--no-glb", "--no-colmap"]
+    assert main(argv) == 2
+    assert "my_notes.txt" in capsys.readouterr().err and (out / "my_notes.txt").exists()
+    assert main([*argv, "--overwrite"]) == 0 and not (out / "my_notes.txt").exists()
+    assert main([*argv, "--overwrite", "--min-confidence", "1e9"]) == 2
+    assert "removes every point" in capsys.readouterr().err
+    assert (out / "points.ply").exists()  # the earlier output is untouched

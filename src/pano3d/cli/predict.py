@@ -55,6 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="online backbone: decode, predict and write frame by frame in flat memory (1000+ frames)",
     )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an earlier output even if it holds files pano3d did not write (query/, notes)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -113,6 +118,20 @@ def check_device(device: str) -> None:
         raise UserError(f"--device {device!r}: allowed devices are cpu, cuda[:i] and mps")
 
 
+def check_some_points_kept(prediction) -> None:
+    """UserError (exit 2, nothing written) when the confidence threshold removes every point."""
+    import numpy as np
+
+    kept = prediction.confidence >= prediction.min_confidence
+    if not kept.any():
+        finite = prediction.confidence[np.isfinite(prediction.confidence)]
+        top = float(finite.max()) if finite.size else float("nan")
+        raise UserError(
+            f"--min-confidence {prediction.min_confidence:g} removes every point (the most confident "
+            f"has {top:.4g}); nothing was written: lower --min-confidence"
+        )
+
+
 def _console_note(note: str) -> bool:
     """The notes a user must see on the console: resizing, cropping and dropped points."""
     return any(word in note for word in ("resized", "crop", "stretched", "dropped", "disagreed"))
@@ -140,8 +159,15 @@ def run(args: argparse.Namespace) -> int:
     from pano3d.utils.atomic import check_replaceable_dir
 
     start = time.perf_counter()
+    from pano3d.export.writer import OUTPUT_NAMES
+
     check_replaceable_dir(
-        args.output, ("predictions.npz",), "a pano3d predict output", keep=tuple(args.inputs)
+        args.output,
+        ("predictions.npz", "meta.json"),
+        "a pano3d predict output",
+        keep=tuple(args.inputs),
+        ours=OUTPUT_NAMES,
+        overwrite=args.overwrite,
     )
     options = build_options(args)
     if args.stream:
@@ -150,9 +176,12 @@ def run(args: argparse.Namespace) -> int:
     model = load_model(args.model, args.device)
     from pano3d.export.writer import ExportOptions
 
-    export = ExportOptions(voxel_size=args.voxel_size, colmap=not args.no_colmap, glb=not args.no_glb)
+    export = ExportOptions(
+        voxel_size=args.voxel_size, colmap=not args.no_colmap, glb=not args.no_glb, overwrite=args.overwrite
+    )
     export.validate()
     prediction = Predictor(model, options).predict(frames)
+    check_some_points_kept(prediction)
     out = prediction.save(args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)
     return 0

@@ -2,9 +2,11 @@
 
 * semantic: class index; 8-bit with 255 = none when there are < 255 classes, else 16-bit with
   65535 = none.
-* instance: 16-bit. `label*1000+instance` (ScanNet) with label = class index + 1 and instance =
-  segment id, 0 = none; when that does not fit (> 64 classes or segment ids > 999), plain segment
-  ids (`instance` encoding). `instance_encoding` says which.
+* instance: 16-bit. `label*1000+instance` (ScanNet) with label = the class's category id
+  (`pano3d.export.category_ids`: NYU40 ids for ScanNet class sets, else class index + 1) and
+  instance = segment id for things, 0 for stuff (a stuff segment has no instance), 0 = none; when
+  that does not fit (ids above 64 or segment ids > 999), plain segment ids (`instance` encoding).
+  `instance_encoding` says which.
 * panoptic: COCO panoptic RGB, id = R + 256 G + 256^2 B = segment id (0 = void).
 * overlay: JPEG of the frame blended with instance colours, segment boundaries drawn dark.
 """
@@ -16,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from pano3d.export.category_ids import category_ids
 from pano3d.export.colors import instance_colors
 from pano3d.inference.prediction import Prediction
 
@@ -30,17 +33,20 @@ def semantic_png_array(semantic: np.ndarray, num_classes: int) -> np.ndarray:
     return np.where(semantic < 0, none, semantic).astype(dtype)
 
 
-def instance_encoding(num_classes: int, max_segment_id: int) -> str:
-    fits = (num_classes + 1) * 1000 + 999 <= 65535 and max_segment_id <= 999
+def instance_encoding(max_category_id: int, max_segment_id: int) -> str:
+    fits = max_category_id * 1000 + 999 <= 65535 and max_segment_id <= 999
     return SCANNET_ENCODING if fits else PLAIN_ENCODING
 
 
-def instance_png_array(instance: np.ndarray, segment_class: np.ndarray, encoding: str) -> np.ndarray:
-    """(H, W) segment ids -> uint16; segment_class (S + 1,) maps segment id -> class index."""
+def instance_png_array(
+    instance: np.ndarray, segment_category: np.ndarray, segment_is_thing: np.ndarray, encoding: str
+) -> np.ndarray:
+    """(H, W) segment ids -> uint16; segment_category / segment_is_thing (S + 1,) map a segment id
+    to its category id and whether it is a thing."""
     if encoding == PLAIN_ENCODING:
         return instance.astype(np.uint16)
-    label = np.where(instance > 0, segment_class[instance] + 1, 0)
-    return (label * 1000 + instance).astype(np.uint16)
+    label = np.where(instance > 0, segment_category[instance], 0)
+    return (label * 1000 + np.where(segment_is_thing[instance], instance, 0)).astype(np.uint16)
 
 
 def panoptic_rgb(ids: np.ndarray) -> np.ndarray:
@@ -89,14 +95,18 @@ def segment_class_lookup(prediction: Prediction) -> np.ndarray:
 def write_label_images(prediction: Prediction, out_dir: Path, stems: list[str]) -> str:
     """Write semantic/, instance/, panoptic/ PNGs and overlay/ JPEGs; returns the instance encoding."""
     lookup = segment_class_lookup(prediction)
-    encoding = instance_encoding(len(prediction.class_names), len(lookup) - 1)
+    ids = category_ids(prediction.class_names).ids
+    is_thing = np.zeros(len(lookup), bool)
+    for segment in prediction.segments:
+        is_thing[segment.id] = segment.is_thing
+    encoding = instance_encoding(int(ids.max(initial=0)), len(lookup) - 1)
     for folder in ("semantic", "instance", "panoptic", "overlay"):
         (out_dir / folder).mkdir(parents=True, exist_ok=True)
     for frame, stem in enumerate(stems):
         instance = prediction.instance[frame]
         semantic = semantic_png_array(prediction.semantic[frame], len(prediction.class_names))
         Image.fromarray(semantic).save(out_dir / "semantic" / f"{stem}.png")
-        Image.fromarray(instance_png_array(instance, lookup, encoding)).save(
+        Image.fromarray(instance_png_array(instance, ids[lookup], is_thing, encoding)).save(
             out_dir / "instance" / f"{stem}.png"
         )
         Image.fromarray(panoptic_rgb(instance)).save(out_dir / "panoptic" / f"{stem}.png")

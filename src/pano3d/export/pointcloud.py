@@ -43,14 +43,30 @@ def valid_points(prediction: Prediction, min_confidence: float) -> np.ndarray:
     return finite & (prediction.confidence >= min_confidence) & (prediction.confidence > 0)
 
 
+def panoptic_semantic(prediction: Prediction) -> np.ndarray:
+    """(N, H, W) int32: the class of each pixel's segment, -1 where it is in none (void).
+
+    The point cloud carries this labelling, so that its `semantic` and `instance` fields and
+    segments.json tell one story. `prediction.semantic` (semantic/ PNGs, predictions.npz) is the
+    per-pixel semantic segmentation, which labels every pixel and is what 2D mIoU scores."""
+    top = max([s.id for s in prediction.segments], default=0)
+    lookup = np.full(top + 1, -1, np.int32)
+    for segment in prediction.segments:
+        lookup[segment.id] = segment.class_id
+    instance = np.asarray(prediction.instance)
+    known = (instance > 0) & (instance <= top)
+    return np.where(known, lookup[np.where(known, instance, 0)], -1).astype(np.int32)
+
+
 def point_cloud(prediction: Prediction, min_confidence: float) -> PointCloud:
-    """Every valid pixel of every frame as one point, in frame then row-major pixel order."""
+    """Every valid pixel of every frame as one point, in frame then row-major pixel order, with the
+    panoptic labelling (`panoptic_semantic`)."""
     valid = valid_points(prediction, min_confidence)
     return PointCloud(
         xyz=prediction.points[valid].astype(np.float32),
         rgb=prediction.images[valid],
         confidence=prediction.confidence[valid].astype(np.float32),
-        semantic=prediction.semantic[valid].astype(np.int32),
+        semantic=panoptic_semantic(prediction)[valid],
         instance=prediction.instance[valid].astype(np.int32),
         source_index=np.flatnonzero(valid.ravel()).astype(np.int64),
     )

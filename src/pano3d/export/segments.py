@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pano3d.export.category_ids import category_ids
+from pano3d.export.colors import label_palette
 from pano3d.export.pointcloud import PointCloud
 from pano3d.inference.postprocess import segment_geometry
 from pano3d.inference.prediction import Prediction, Segment
@@ -20,11 +22,13 @@ def segments_for_cloud(prediction: Prediction, cloud: PointCloud) -> list[Segmen
 def segments_document(
     prediction: Prediction, segments: list[Segment], min_confidence: float, instance_encoding: str
 ) -> dict:
+    ids = category_ids(prediction.class_names)
     return {
         "classes": [
-            {"id": i, "name": name, "is_thing": bool(thing)}
+            {"id": i, "name": name, "is_thing": bool(thing), "category_id": int(ids.ids[i])}
             for i, (name, thing) in enumerate(zip(prediction.class_names, prediction.is_thing))
         ],
+        "category_ids": ids.convention,
         "segments": [s.to_dict() for s in segments],
         "point_cloud": {"min_confidence": min_confidence},
         "instance_png_encoding": instance_encoding,
@@ -42,15 +46,18 @@ def _bbox_xywh(mask: np.ndarray) -> list[int]:
 
 
 def coco_panoptic_document(prediction: Prediction, stems: list[str]) -> dict:
-    """COCO panoptic annotation dict for panoptic/<stem>.png (category id = class index + 1)."""
+    """COCO panoptic document (`images`, `annotations`, `categories`) for panoptic/<stem>.png;
+    category ids from `pano3d.export.category_ids` (NYU40 ids for ScanNet class sets)."""
+    category = category_ids(prediction.class_names).ids
     by_id = {s.id: s for s in prediction.segments}
+    height, width = prediction.instance.shape[1:3]
     annotations = []
     for frame, stem in enumerate(stems):
         ids, areas = np.unique(prediction.instance[frame], return_counts=True)
         info = [
             {
                 "id": int(seg_id),
-                "category_id": by_id[int(seg_id)].class_id + 1,
+                "category_id": int(category[by_id[int(seg_id)].class_id]),
                 "iscrowd": 0,
                 "isthing": int(by_id[int(seg_id)].is_thing),
                 "area": int(area),
@@ -61,11 +68,22 @@ def coco_panoptic_document(prediction: Prediction, stems: list[str]) -> dict:
             if int(seg_id) in by_id
         ]
         annotations.append({"image_id": stem, "file_name": f"{stem}.png", "segments_info": info})
+    palette = label_palette(len(prediction.class_names))
     categories = [
-        {"id": i + 1, "name": name, "isthing": int(thing)}
+        {
+            "id": int(category[i]),
+            "name": name,
+            "supercategory": "thing" if thing else "stuff",
+            "isthing": int(thing),
+            "color": [int(v) for v in palette[i]],
+        }
         for i, (name, thing) in enumerate(zip(prediction.class_names, prediction.is_thing))
     ]
-    return {"annotations": annotations, "categories": categories}
+    images = [
+        {"id": stem, "file_name": Path(name).name, "width": int(width), "height": int(height)}
+        for stem, name in zip(stems, prediction.frame_names)
+    ]
+    return {"images": images, "annotations": annotations, "categories": categories}
 
 
 def write_json(path: Path, document: dict) -> None:

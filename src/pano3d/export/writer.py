@@ -26,6 +26,16 @@ from pano3d.export.segments import coco_panoptic_document, segments_document, se
 from pano3d.inference.prediction import NPZ_NAME, Prediction
 from pano3d.utils.atomic import atomic_dir, atomic_write_text, check_replaceable_dir
 
+# every top-level name `write_outputs` (or `predict --stream`) writes: anything else in an earlier
+# output is the user's, and replacing the folder needs `overwrite`
+OUTPUT_NAMES = frozenset(
+    {
+        "points.ply", NPZ_NAME, "segments.json", "panoptic.json", "viewer.html", "colmap",
+        "scene_rgb.glb", "scene_semantic.glb", "scene_instance.glb",
+        "semantic", "instance", "panoptic", "overlay", "frames", "meta.json", "chunks",
+    }
+)  # fmt: skip
+
 
 @dataclass
 class ExportOptions:
@@ -46,6 +56,7 @@ class ExportOptions:
     query_texts: list[str] = field(default_factory=list)
     query_text_embeddings: np.ndarray | None = None  # (T, D), one row per query text
     seed: int = 0
+    overwrite: bool = False  # replace an earlier output even if it holds files we did not write
 
     def validate(self) -> None:
         if self.voxel_size is not None and not self.voxel_size > 0:
@@ -116,7 +127,9 @@ def write_outputs(prediction: Prediction, out_dir: str | Path, options: ExportOp
     options = options or ExportOptions()
     options.validate()
     out_dir = Path(out_dir)
-    check_replaceable_dir(out_dir, (NPZ_NAME,), "a 'pano3d predict' output")  # before any work
+    check_replaceable_dir(  # before any work
+        out_dir, (NPZ_NAME,), "a 'pano3d predict' output", ours=OUTPUT_NAMES, overwrite=options.overwrite
+    )
     stems = frame_file_stems(prediction.frame_names)
     cloud = exported_point_cloud(prediction, options)
     segments = segments_for_cloud(prediction, cloud)

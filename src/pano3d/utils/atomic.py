@@ -29,6 +29,17 @@ def _user_error_for(exc: BaseException, path: Path) -> UserError | None:
     return None
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def follow_umask(path: Path, directory: bool) -> None:
+    """Give `path` the mode a plain open() / mkdir() would (tempfile makes 0600 files, 0700 folders)."""
+    path.chmod((0o777 if directory else 0o666) & ~_umask())
+
+
 def _check_writable_dir(folder: Path) -> None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -51,6 +62,7 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        follow_umask(tmp_path, directory=False)
         os.replace(tmp_path, path)
     except BaseException as exc:
         tmp_path.unlink(missing_ok=True)
@@ -92,6 +104,7 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
         if user_error is not None:
             raise user_error from None
         raise
+    follow_umask(tmp, directory=True)
     old = None
     if path.exists():
         if not path.is_dir():
@@ -105,14 +118,20 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
 
 
 def check_replaceable_dir(
-    path: str | Path, markers: tuple[str, ...], what: str, keep: tuple[str | Path, ...] = ()
+    path: str | Path,
+    markers: tuple[str, ...],
+    what: str,
+    keep: tuple[str | Path, ...] = (),
+    ours: frozenset[str] | None = None,
+    overwrite: bool = False,
 ) -> None:
     """Refuse (UserError) to replace `path` as a whole when that would delete files that are not ours.
 
     `atomic_dir` deletes the previous folder: fine for an earlier output (it holds one of `markers`,
     e.g. predictions.npz), not for the user's photos, home folder or source checkpoint. Refused: an
     existing non-empty folder with none of `markers`, and any folder that holds a path in `keep`
-    (the inputs).
+    (the inputs). With `ours` (the names this kind of output consists of), an earlier output that
+    also holds anything else (the user's notes, `pano3d query` results) is refused unless `overwrite`.
     """
     path = Path(path)
     if not path.is_dir():
@@ -129,4 +148,13 @@ def check_replaceable_dir(
         raise UserError(
             f"output folder {path} already exists, is not empty and is not {what} (no {markers[0]}); "
             "refusing to replace it and delete its files: choose a new or empty folder"
+        )
+    if ours is None or overwrite:
+        return
+    foreign = sorted(p.name + ("/" if p.is_dir() else "") for p in path.iterdir() if p.name not in ours)
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
+        raise UserError(
+            f"output folder {path} holds files this run would delete ({shown}); pass --overwrite to "
+            "replace the whole folder, or choose another output folder"
         )
