@@ -226,3 +226,31 @@ def test_rerun_keeps_user_files_unless_overwrite_and_an_empty_cloud_is_an_error(
     assert main([*argv, "--overwrite", "--min-confidence", "1e9"]) == 2
     assert "removes every point" in capsys.readouterr().err
     assert (out / "points.ply").exists()  # the earlier output is untouched
+
+
+def test_stream_a_video_gives_every_output_and_query_reads_it(assets, tmp_path, capsys):
+    """Issue 15: --stream refused videos, printed nothing and wrote only points.ply and frames."""
+    av = pytest.importorskip("av")
+    scene = generate_scene(11, frames=6, size=(64, 48))
+    video = tmp_path / "walk.mp4"
+    with av.open(str(video), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        for image in scene.images:
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")))
+        container.mux(stream.encode())
+    out = tmp_path / "out"
+    argv = ["predict", str(video), "-o", str(out), "--model", str(assets / "online"), "--stream"]
+    assert main([*argv, "--resolution", "64", "--render-chunk", "4", "--keyframes", "3"]) == 0
+    captured = capsys.readouterr()
+    assert "stream: 100%" in captured.err and "frames/s" in captured.out and "peak RSS" in captured.out
+    expected = {"points.ply", "predictions.npz", "segments.json", "panoptic.json", "viewer.html", "colmap"}
+    expected |= {"scene_rgb.glb", "semantic", "instance", "panoptic", "overlay", "frames", "meta.json"}
+    assert expected <= {p.name for p in out.iterdir()}
+    assert len(list((out / "instance").glob("*.png"))) == len(list((out / "frames").glob("*.npz"))) == 6
+    coco = json.loads((out / "panoptic.json").read_text())
+    assert len(coco["images"]) == len(coco["annotations"]) == 6
+    pred = Prediction.load(out)
+    assert pred.has_queries and pred.num_frames == 6
+    assert main(["query", str(out), "a chair"]) == 0
+    assert (out / "query").is_dir()

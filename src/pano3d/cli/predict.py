@@ -187,22 +187,63 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
-    from pano3d.inference.inputs import list_image_files
-    from pano3d.inference.streaming import FrameFiles, StreamingOptions, stream_predict
+def _stream_source(args: argparse.Namespace):
+    """(frames, keyframe images or None): image files, or one video decoded lazily."""
+    from pano3d.inference.inputs import VIDEO_SUFFIXES, list_image_files
+    from pano3d.inference.stream_sources import VideoFrames
+    from pano3d.inference.streaming import FrameFiles
 
-    paths = list_image_files(args.inputs, every=args.every)
-    if args.max_frames is not None:
-        paths = paths[: args.max_frames]
+    videos = [p for p in args.inputs if Path(p).suffix.lower() in VIDEO_SUFFIXES]
+    if not videos:
+        paths = list_image_files(args.inputs, every=args.every)
+        return FrameFiles(paths[: args.max_frames] if args.max_frames is not None else paths)
+    if len(args.inputs) > 1:
+        raise UserError("--stream takes one video, or image files / folders, not both")
+    return VideoFrames(videos[0], every=args.every, fps=args.fps, max_frames=args.max_frames)
+
+
+def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
+    from tqdm import tqdm
+
+    from pano3d.export.stream_outputs import write_stream_outputs
+    from pano3d.inference.postprocess import with_model_min_confidence
+    from pano3d.inference.stream_sources import VideoFrames
+    from pano3d.inference.streaming import StreamingOptions, linspace_indices, stream_predict
+
+    frames = _stream_source(args)
     model = load_model(args.model, args.device)
     if model.config.backbone != "online":
         raise UserError("--stream needs a model with the online backbone (this one is all-to-all)")
-    streaming = StreamingOptions.from_predict_options(options)
-    summary = stream_predict(model, FrameFiles(paths), args.output, streaming)
-    sys.stdout.write(
-        f"frames    {summary.num_frames} (streamed, {len(summary.keyframes)} keyframes)\n"
-        f"points    {summary.num_points:,}\n"
-        f"time      {time.perf_counter() - start:.1f} s\n"
-        f"output    {summary.out_dir}\n"
+    total = len(frames)  # a video is decoded once to count its frames
+    if total == 0:
+        raise UserError("no frames to predict on")
+    bar = tqdm(total=total, desc="stream", unit="frame", disable=args.quiet, file=sys.stderr)
+    streaming = StreamingOptions.from_predict_options(
+        options, on_chunk=lambda done, rss: (bar.update(done - bar.n), bar.set_postfix(rss=f"{rss:.0f}MiB"))
     )
+    keyframes = None
+    if isinstance(frames, VideoFrames):
+        keyframes = frames.frames_at(linspace_indices(total, streaming.keyframes))
+    summary = stream_predict(model, frames, args.output, streaming, keyframe_frames=keyframes)
+    bar.close()
+    head = model.config.head
+    sample = write_stream_outputs(
+        summary.out_dir,
+        min_confidence=with_model_min_confidence(streaming.postprocess, model).min_confidence,
+        text_encoder=head.text_encoder or "",
+        text_template=getattr(head, "text_template", "{}") or "{}",
+    )
+    rows = [
+        ("frames", f"{summary.num_frames} at {summary.size[1]}x{summary.size[0]} (streamed)"),
+        ("points", f"{summary.num_points:,}"),
+        ("segments", f"{len(sample.segments)}"),
+        ("speed", f"{summary.num_frames / summary.seconds:.2f} frames/s"),
+        ("memory", f"peak RSS {summary.peak_rss_mb:.0f} MiB"),
+        ("time", f"{time.perf_counter() - start:.1f} s"),
+        ("output", str(summary.out_dir)),
+    ]
+    rows += [("note", note) for note in getattr(frames, "notes", [])]
+    for key, value in rows:
+        sys.stdout.write(f"{key:<9} {value}\n")
     return 0
+

@@ -32,7 +32,7 @@ OUTPUT_NAMES = frozenset(
     {
         "points.ply", NPZ_NAME, "segments.json", "panoptic.json", "viewer.html", "colmap",
         "scene_rgb.glb", "scene_semantic.glb", "scene_instance.glb",
-        "semantic", "instance", "panoptic", "overlay", "frames", "meta.json", "chunks",
+        "semantic", "instance", "panoptic", "overlay", "frames", "meta.json", "queries.npz",
     }
 )  # fmt: skip
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import re
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -98,10 +99,12 @@ def load_image(path: str | Path) -> np.ndarray:
     return np.ascontiguousarray(rgb)
 
 
-def load_video(
+def iter_video(
     path: str | Path, every: int = 1, fps: float | None = None, max_frames: int | None = None
-) -> InputFrames:
-    """Decode a video with PyAV: keep every `every`-th frame, or resample to `fps` frames per second."""
+) -> Iterator[tuple[str, np.ndarray]]:
+    """Decode a video lazily with PyAV: (name, (H, W, 3) uint8) for every `every`-th frame, or
+    resampled to `fps` frames per second. Errors before the first frame are UserErrors; later
+    ones end the iteration (see `load_video`)."""
     path = Path(path)
     try:
         import av
@@ -111,7 +114,7 @@ def load_video(
         raise UserError(f"--every must be >= 1, got {every}")
     if fps is not None and not (fps > 0 and math.isfinite(fps)):
         raise UserError(f"--fps must be a positive number of frames per second, got {fps}")
-    frames = InputFrames()
+    count = 0
     try:
         with av.open(str(path)) as container:
             if not container.streams.video:
@@ -125,15 +128,33 @@ def load_video(
                     next_time += 1.0 / fps
                 elif index % every:
                     continue
-                frames.images.append(frame.to_ndarray(format="rgb24"))
-                frames.names.append(f"{path.stem}_{index:06d}")
-                if max_frames is not None and len(frames) >= max_frames:
+                yield f"{path.stem}_{index:06d}", frame.to_ndarray(format="rgb24")
+                count += 1
+                if max_frames is not None and count >= max_frames:
                     break
     except UserError:
         raise
     except Exception as exc:  # PyAV raises its own error types for every container problem
-        if not frames.images:
+        if not count:
             raise UserError(f"{path}: cannot decode video ({type(exc).__name__}: {exc})") from None
+        raise VideoStoppedError(str(exc)) from None
+
+
+class VideoStoppedError(Exception):
+    """A video stopped decoding after some frames (truncated file)."""
+
+
+def load_video(
+    path: str | Path, every: int = 1, fps: float | None = None, max_frames: int | None = None
+) -> InputFrames:
+    """Decode a whole video into memory (`iter_video`); a truncated file keeps its first frames."""
+    path = Path(path)
+    frames = InputFrames()
+    try:
+        for name, image in iter_video(path, every, fps, max_frames):
+            frames.images.append(image)
+            frames.names.append(name)
+    except VideoStoppedError as exc:
         frames.notes.append(f"{path.name}: decoding stopped early ({exc}); kept {len(frames)} frames")
     if not frames.images:
         raise UserError(f"{path}: no decodable video frames")

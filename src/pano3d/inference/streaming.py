@@ -249,6 +249,11 @@ def stream_predict(
         queries = update.segmentation.queries
         class_logits = update.segmentation.class_logits[0].float().cpu()
         num_queries = class_logits.shape[0]
+        embeddings = update.segmentation.query_embeddings
+        query_arrays = {"query_class_logits": class_logits.numpy()}  # for `pano3d query` on OUT
+        if embeddings is not None and model.logit_scale is not None:
+            query_arrays["query_embeddings"] = embeddings[0].float().cpu().numpy()
+            query_arrays["logit_scale"] = np.float32(model.logit_scale)
         del key_tensor, update, key_items
 
         # ------------------------------------------------------------ stream
@@ -313,6 +318,7 @@ def stream_predict(
                 "rss_mb_after_chunk": rss_trace,
             }
             (tmp / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+            np.savez(tmp / "queries.npz", **query_arrays)
         return StreamingSummary(
             out_dir,
             len(names),
@@ -366,12 +372,15 @@ def _process_chunk(
                 instance=instance[i],
                 camera_pose=poses_np[i],
                 intrinsics=intrinsics_np[i],
+                mask_logits=mask_logits[:, i].to(torch.float16).numpy(),  # (K, h, w)
             )
         valid = conf_np[i] >= config.min_confidence
-        if ply is not None:
+        if ply is not None:  # the panoptic labelling: each point's segment class (-1: none)
+            panoptic = np.array([-1] + [segment_class[k].class_id if k in segment_class else -1
+                                        for k in range(1, int(instance.max(initial=0)) + 1)], np.int32)
             ply.append(
                 points_np[i][valid], images[i][valid], conf_np[i][valid],
-                result.semantic[i][valid], instance[i][valid],
+                panoptic[instance[i][valid]], instance[i][valid],
             )  # fmt: skip
         ids, counts = np.unique(instance[i][valid], return_counts=True)
         for inst, count in zip(ids.tolist(), counts.tolist()):
