@@ -13,6 +13,7 @@ from PIL import Image
 from cpu_capability import bf16_autocast, skip_reason
 from pano3d.cli.main import main
 from pano3d.data.synth.generate import generate_scene
+from pano3d.export.pointcloud import panoptic_semantic
 from pano3d.inference.inputs import InputFrames
 from pano3d.inference.prediction import Prediction
 from pano3d.model import Pano3D
@@ -51,7 +52,7 @@ def test_predict_outputs_are_consistent(assets, tmp_path, model, extra):
     assert len(cloud.vertices) == int(kept.sum())
     vertex = cloud.metadata["_ply_raw"]["vertex"]["data"]
     np.testing.assert_array_equal(np.asarray(vertex["instance"]), pred.instance[kept])
-    np.testing.assert_array_equal(np.asarray(vertex["semantic"]), pred.semantic[kept])
+    np.testing.assert_array_equal(np.asarray(vertex["semantic"]), panoptic_semantic(pred)[kept])
     np.testing.assert_allclose(np.asarray(cloud.vertices), pred.points[kept], rtol=1e-6)
     segment_ids = {s["id"] for s in json.loads((out / "segments.json").read_text())["segments"]}
     assert set(np.unique(pred.instance)) - {0} <= segment_ids  # one id space for all frames
