@@ -13,10 +13,12 @@ from PIL import Image
 import pano3d
 from pano3d.cli.main import main
 from pano3d.data.synth.generate import generate_scene
+from pano3d.export.pointcloud import panoptic_semantic
 from pano3d.inference.inputs import InputFrames
 from pano3d.model import Pano3D
 from pano3d.model.config import pano3d_preset
 from pano3d.prediction import Prediction
+from support.cpu_capability import bf16_autocast, skip_reason
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +53,7 @@ def test_predict_outputs_are_consistent(assets, tmp_path, model, extra):
     assert len(cloud.vertices) == int(kept.sum())
     vertex = cloud.metadata["_ply_raw"]["vertex"]["data"]
     np.testing.assert_array_equal(np.asarray(vertex["instance"]), pred.instance[kept])
-    np.testing.assert_array_equal(np.asarray(vertex["semantic"]), pred.semantic[kept])
+    np.testing.assert_array_equal(np.asarray(vertex["semantic"]), panoptic_semantic(pred)[kept])
     np.testing.assert_allclose(np.asarray(cloud.vertices), pred.points[kept], rtol=1e-6)
     segment_ids = {s["id"] for s in json.loads((out / "segments.json").read_text())["segments"]}
     assert set(np.unique(pred.instance)) - {0} <= segment_ids  # one id space for all frames
@@ -160,12 +162,11 @@ def test_export_threshold_follows_the_model_recommendation(assets):
 def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, precision, monkeypatch):
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.layers import onednn_linear
-    from pano3d.runtime.precision import probe_bf16
 
     if not onednn_linear.onednn_linear_supported():
         pytest.skip("oneDNN linear unavailable")
-    if precision == "bf16" and not probe_bf16(torch.device("cpu")):
-        pytest.skip("no bf16 autocast on this CPU")
+    if precision == "bf16" and not bf16_autocast():
+        pytest.skip(skip_reason("bf16 CPU autocast"))
     scene = generate_scene(13, frames=5, size=(64, 48))
     model = Pano3D.from_pretrained(assets / "online")
     options = PredictOptions(resolution=64, precision=precision, render_chunk=4)
@@ -187,3 +188,72 @@ def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, preci
         scale = np.abs(plain.points).max()
         assert np.abs(fast.points - plain.points).max() <= 3e-2 * scale
         assert (fast.semantic == plain.semantic).mean() >= 0.95
+
+
+@pytest.mark.parametrize(
+    "model, extra", [("online", ["--resolution", "64"]), ("all_to_all", ["--max-pixels", "4000"])]
+)
+@pytest.mark.parametrize("portrait", [False, True])
+def test_every_photo_runs_whole_at_its_own_aspect_ratio(assets, tmp_path, capsys, model, extra, portrait):
+    """Issue 15: 16:9 photos lost 44 % of their width to a silent centre square (online backbone)."""
+    rng = np.random.default_rng(3)
+    size = (72, 128) if not portrait else (128, 72)
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    photos = [rng.integers(0, 255, (*size, 3), dtype=np.uint8) for _ in range(2)]
+    for i, photo in enumerate(photos):
+        Image.fromarray(photo).save(folder / f"p{i}.png")
+    out = tmp_path / "out"
+    argv = ["predict", str(folder), "-o", str(out), "--model", str(assets / model), "--quiet", *extra]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    pred = Prediction.load(out)
+    h, w = pred.images.shape[1:3]
+    assert (h > w) == portrait and abs(np.log((w / h) / (size[1] / size[0]))) < 0.2
+    assert f"resized whole (every pixel kept) 2 frame(s) to {w}x{h}" in printed
+    whole = np.asarray(Image.fromarray(photos[0]).resize((w, h), Image.Resampling.LANCZOS))
+    np.testing.assert_array_equal(pred.images[0], whole)  # the full width reaches the outputs
+    assert main([*argv, "--crop"]) == 0
+    assert "centre-cropped" in capsys.readouterr().out
+
+
+def test_rerun_keeps_user_files_unless_overwrite_and_an_empty_cloud_is_an_error(assets, tmp_path, capsys):
+    out = tmp_path / "out"
+    _predict(assets, "online", out, "--resolution", "64")
+    (out / "my_notes.txt").write_text("keep me")
+    argv = ["predict", str(assets / "images"), "-o", str(out), "--model", str(assets / "online")]
+    argv += ["--quiet", "--resolution", "64", "--no-glb", "--no-colmap"]
+    assert main(argv) == 2
+    assert "my_notes.txt" in capsys.readouterr().err and (out / "my_notes.txt").exists()
+    assert main([*argv, "--overwrite"]) == 0 and not (out / "my_notes.txt").exists()
+    assert main([*argv, "--overwrite", "--min-confidence", "1e9"]) == 2
+    assert "removes every point" in capsys.readouterr().err
+    assert (out / "points.ply").exists()  # the earlier output is untouched
+
+
+def test_stream_a_video_gives_every_output_and_query_reads_it(assets, tmp_path, capsys):
+    """Issue 15: --stream refused videos, printed nothing and wrote only points.ply and frames."""
+    av = pytest.importorskip("av")
+    scene = generate_scene(11, frames=6, size=(64, 48))
+    video = tmp_path / "walk.mp4"
+    with av.open(str(video), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        for image in scene.images:
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")))
+        container.mux(stream.encode())
+    out = tmp_path / "out"
+    argv = ["predict", str(video), "-o", str(out), "--model", str(assets / "online"), "--stream"]
+    assert main([*argv, "--resolution", "64", "--render-chunk", "4", "--keyframes", "3"]) == 0
+    captured = capsys.readouterr()
+    assert "stream: 100%" in captured.err and "frames/s" in captured.out and "peak RSS" in captured.out
+    expected = {"points.ply", "predictions.npz", "segments.json", "panoptic.json", "viewer.html", "colmap"}
+    expected |= {"scene_rgb.glb", "semantic", "instance", "panoptic", "overlay", "frames", "meta.json"}
+    assert expected <= {p.name for p in out.iterdir()}
+    assert len(list((out / "instance").glob("*.png"))) == len(list((out / "frames").glob("*.npz"))) == 6
+    coco = json.loads((out / "panoptic.json").read_text())
+    assert len(coco["images"]) == len(coco["annotations"]) == 6
+    pred = Prediction.load(out)
+    assert pred.has_queries and pred.num_frames == 6
+    assert main(["query", str(out), "a chair"]) == 0
+    assert (out / "query").is_dir()

@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--render-chunk", type=int, default=8, help="frames rendered per call")
     parser.add_argument("--resolution", type=int, help="online backbone input size (224, 512, ...)")
     parser.add_argument("--max-pixels", type=int, default=255_000, help="all-to-all pixel budget per frame")
+    parser.add_argument(
+        "--crop",
+        action="store_true",
+        help="centre-crop frames (online backbone: to a square) instead of resizing them whole",
+    )
     parser.add_argument("--max-frames", type=int, help="use at most this many frames")
     parser.add_argument("--every", type=int, default=1, help="keep every k-th image / video frame")
     parser.add_argument("--fps", type=float, help="resample videos to this many frames per second")
@@ -52,6 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--stream",
         action="store_true",
         help="online backbone: decode, predict and write frame by frame in flat memory (1000+ frames)",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an earlier output even if it holds files pano3d did not write (query/, notes)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -78,6 +88,7 @@ def build_options(args: argparse.Namespace):
         precision=args.dtype,
         classes=args.classes,
         progress=not args.quiet,
+        crop=args.crop,
         postprocess=post,
     )
 
@@ -110,6 +121,25 @@ def check_device(device: str) -> None:
         raise UserError(f"--device {device!r}: allowed devices are cpu, cuda[:i] and mps")
 
 
+def check_some_points_kept(prediction) -> None:
+    """UserError (exit 2, nothing written) when the confidence threshold removes every point."""
+    import numpy as np
+
+    kept = prediction.confidence >= prediction.min_confidence
+    if not kept.any():
+        finite = prediction.confidence[np.isfinite(prediction.confidence)]
+        top = float(finite.max()) if finite.size else float("nan")
+        raise UserError(
+            f"--min-confidence {prediction.min_confidence:g} removes every point (the most confident "
+            f"has {top:.4g}); nothing was written: lower --min-confidence"
+        )
+
+
+def _console_note(note: str) -> bool:
+    """The notes a user must see on the console: resizing, cropping and dropped points."""
+    return any(word in note for word in ("resized", "crop", "stretched", "dropped", "disagreed"))
+
+
 def print_summary(prediction, out: Path, seconds: float) -> None:
     things = sum(1 for s in prediction.segments if s.is_thing)
     kept = int((prediction.confidence >= prediction.min_confidence).sum())
@@ -120,6 +150,7 @@ def print_summary(prediction, out: Path, seconds: float) -> None:
         ("time", f"{seconds:.1f} s"),
         ("output", str(out)),
     ]
+    rows += [("note", note) for note in prediction.notes if _console_note(note)]
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         sys.stdout.write(f"{key:<{width}}  {value}\n")
@@ -131,8 +162,15 @@ def run(args: argparse.Namespace) -> int:
     from pano3d.utils.atomic import check_replaceable_dir
 
     start = time.perf_counter()
+    from pano3d.export.writer import OUTPUT_NAMES
+
     check_replaceable_dir(
-        args.output, ("predictions.npz",), "a pano3d predict output", keep=tuple(args.inputs)
+        args.output,
+        ("predictions.npz", "meta.json"),
+        "a pano3d predict output",
+        keep=tuple(args.inputs),
+        ours=OUTPUT_NAMES,
+        overwrite=args.overwrite,
     )
     options = build_options(args)
     if args.stream:
@@ -141,30 +179,76 @@ def run(args: argparse.Namespace) -> int:
     model = load_model(args.model, args.device)
     from pano3d.export.writer import ExportOptions, write_outputs
 
-    export = ExportOptions(voxel_size=args.voxel_size, colmap=not args.no_colmap, glb=not args.no_glb)
+    export = ExportOptions(
+        voxel_size=args.voxel_size, colmap=not args.no_colmap, glb=not args.no_glb, overwrite=args.overwrite
+    )
     export.validate()
     prediction = Predictor(model, options).predict(frames)
+    check_some_points_kept(prediction)
     out = write_outputs(prediction, args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)
     return 0
 
 
-def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
-    from pano3d.inference.inputs import list_image_files
-    from pano3d.inference.streaming import FrameFiles, StreamingOptions, stream_predict
+def _stream_source(args: argparse.Namespace):
+    """(frames, keyframe images or None): image files, or one video decoded lazily."""
+    from pano3d.inference.inputs import VIDEO_SUFFIXES, list_image_files
+    from pano3d.inference.stream_sources import VideoFrames
+    from pano3d.inference.streaming import FrameFiles
 
-    paths = list_image_files(args.inputs, every=args.every)
-    if args.max_frames is not None:
-        paths = paths[: args.max_frames]
+    videos = [p for p in args.inputs if Path(p).suffix.lower() in VIDEO_SUFFIXES]
+    if not videos:
+        paths = list_image_files(args.inputs, every=args.every)
+        return FrameFiles(paths[: args.max_frames] if args.max_frames is not None else paths)
+    if len(args.inputs) > 1:
+        raise UserError("--stream takes one video, or image files / folders, not both")
+    return VideoFrames(videos[0], every=args.every, fps=args.fps, max_frames=args.max_frames)
+
+
+def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
+    from tqdm import tqdm
+
+    from pano3d.export.stream_outputs import write_stream_outputs
+    from pano3d.inference.stream_sources import VideoFrames
+    from pano3d.inference.streaming import StreamingOptions, linspace_indices, stream_predict
+    from pano3d.prediction import resolve_min_confidence
+
+    frames = _stream_source(args)
     model = load_model(args.model, args.device)
     if model.config.backbone != "online":
         raise UserError("--stream needs a model with the online backbone (this one is all-to-all)")
-    streaming = StreamingOptions.from_predict_options(options)
-    summary = stream_predict(model, FrameFiles(paths), args.output, streaming)
-    sys.stdout.write(
-        f"frames    {summary.num_frames} (streamed, {len(summary.keyframes)} keyframes)\n"
-        f"points    {summary.num_points:,}\n"
-        f"time      {time.perf_counter() - start:.1f} s\n"
-        f"output    {summary.out_dir}\n"
+    total = len(frames)  # a video is decoded once to count its frames
+    if total == 0:
+        raise UserError("no frames to predict on")
+    bar = tqdm(total=total, desc="stream", unit="frame", disable=args.quiet, file=sys.stderr)
+    streaming = StreamingOptions.from_predict_options(
+        options, on_chunk=lambda done, rss: (bar.update(done - bar.n), bar.set_postfix(rss=f"{rss:.0f}MiB"))
     )
+    keyframes = None
+    if isinstance(frames, VideoFrames):
+        keyframes = frames.frames_at(linspace_indices(total, streaming.keyframes))
+    summary = stream_predict(model, frames, args.output, streaming, keyframe_frames=keyframes)
+    bar.close()
+    head = model.config.head
+    sample = write_stream_outputs(
+        summary.out_dir,
+        min_confidence=resolve_min_confidence(
+            streaming.postprocess.min_confidence, model.config.min_confidence
+        ),
+        text_encoder=head.text_encoder or "",
+        text_template=getattr(head, "text_template", "{}") or "{}",
+    )
+    rows = [
+        ("frames", f"{summary.num_frames} at {summary.size[1]}x{summary.size[0]} (streamed)"),
+        ("points", f"{summary.num_points:,}"),
+        ("segments", f"{len(sample.segments)}"),
+        ("speed", f"{summary.num_frames / summary.seconds:.2f} frames/s"),
+        ("memory", f"peak RSS {summary.peak_rss_mb:.0f} MiB"),
+        ("time", f"{time.perf_counter() - start:.1f} s"),
+        ("output", str(summary.out_dir)),
+    ]
+    rows += [("note", note) for note in getattr(frames, "notes", [])]
+    for key, value in rows:
+        sys.stdout.write(f"{key:<9} {value}\n")
     return 0
+

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from pano3d.errors import NonFiniteError, UserError
+from pano3d.geometry.outliers import FAR_FACTOR, far_point_mask
 from pano3d.prediction import DEFAULT_MIN_CONFIDENCE, Prediction, Segment, resolve_min_confidence
 from pano3d.prediction.masks import iter_mask_probability_tiles, resize_logits_rows
 from pano3d.prediction.segments import segment_geometry
@@ -277,6 +278,7 @@ def build_prediction(
     bad = ~(np.isfinite(points).all(axis=-1) & np.isfinite(confidence))
     if depth is not None:
         bad |= ~np.isfinite(depth)
+    far = far_point_mask(points, ~bad) & ~bad
     if bad.all():
         raise NonFiniteError(
             "the model produced no finite 3D point (all NaN/inf); the checkpoint is corrupt or its "
@@ -289,6 +291,13 @@ def build_prediction(
             depth = depth.copy()
             depth[bad] = 0.0
         notes.append(f"{int(bad.sum())} pixel(s) had a non-finite 3D point or confidence and were dropped")
+    if far.any():  # kept in the arrays, never exported: confidence 0
+        confidence = confidence.copy()
+        confidence[far] = 0.0
+        notes.append(
+            f"{int(far.sum())} point(s) farther than {FAR_FACTOR:g} scene radii from the median point "
+            "were dropped"
+        )
     config = replace(config, min_confidence=resolve_min_confidence(config.min_confidence))
     valid = confidence >= config.min_confidence
     segments = segment_geometry(result.segments, result.instance[valid], points[valid])

@@ -22,12 +22,8 @@ from tqdm import tqdm
 from pano3d.backbones.online.keyframes import linspace_keyframes
 from pano3d.classes import load_class_set
 from pano3d.errors import UserError
-from pano3d.geometry.cameras import (
-    camera_poses_from_pointmaps,
-    default_focal,
-    estimate_focal,
-    intrinsics_from_focal,
-)
+from pano3d.geometry.cameras import default_focal, estimate_focal, intrinsics_from_focal
+from pano3d.geometry.lifting import reconcile_points, robust_camera_poses
 from pano3d.inference.inputs import InputFrames, collect_inputs
 from pano3d.inference.online import render_chunk, update_keyframes
 from pano3d.inference.postprocess import ModelOutputs, PostprocessConfig, build_prediction
@@ -50,6 +46,7 @@ class PredictOptions:
     max_tokens_all_to_all: refuse all-to-all requests above this many tokens (global attention).
     precision: "auto" = bf16 autocast where the device supports it, else fp32.
     classes: a class set name or file replacing the model's classes (open vocabulary), or None.
+    crop: centre-crop frames (online: to R x R) instead of resizing them whole (`inference.resize`).
     """
 
     keyframes: int = 20
@@ -61,6 +58,7 @@ class PredictOptions:
     precision: Precision = "auto"
     classes: str | None = None
     progress: bool = True
+    crop: bool = False
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
 
     def validate(self) -> None:
@@ -93,7 +91,7 @@ def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor | Non
         intrinsics = intrinsics_from_focal(focal, height, width)
         if points is None:
             return intrinsics, None
-        poses = camera_poses_from_pointmaps(local_points.float(), points.float(), conf.float())
+        poses = robust_camera_poses(local_points.float(), points.float(), conf.float())
     return intrinsics, poses
 
 
@@ -136,7 +134,7 @@ class Predictor:
             resolution = (
                 self.model.default_resolution if self.options.resolution is None else self.options.resolution
             )
-            return online_target_size(height, width, resolution, self.model.patch_size)
+            return online_target_size(height, width, resolution, self.model.patch_size, self.options.crop)
         return all_to_all_target_size(height, width, self.options.max_pixels, self.model.patch_size)
 
     # ------------------------------------------------------------------ running
@@ -150,7 +148,7 @@ class Predictor:
         if not images:
             raise UserError("no frames to predict on")
         size = self.target_size(*images[0].shape[:2])
-        resized, _, resize_notes = prepare_frames(images, size)
+        resized, _, resize_notes = prepare_frames(images, size, self.options.crop)
         notes += resize_notes
         if len(resized) == 1:
             notes.append("single view: the reconstruction is monocular (one pointmap, identity pose)")
@@ -184,6 +182,11 @@ class Predictor:
         local_points = torch.cat([lp for _, lp, _ in geometry_parts])
         conf = torch.cat([c for _, _, c in geometry_parts])
         intrinsics, poses = cameras_from_geometry(local_points, points, conf)
+        points, replaced = reconcile_points(local_points, points, poses)
+        if replaced:
+            notes.append(
+                f"{replaced} pixel(s) whose 3D point disagreed with their own depth were put at that depth"
+            )
         return ModelOutputs(
             points=points.cpu(),
             conf=conf.cpu(),

@@ -28,8 +28,8 @@ Per chunk, the panoptic filters (mask threshold, overlap filter) run on that chu
 Frames: any iterable of (H, W, 3) uint8 arrays or of (name, array) pairs, e.g. `FrameFiles` (decodes
 one file at a time) or a generator. Keyframes are taken from it by index when it supports
 `__getitem__` and `__len__`; for a plain iterator pass `keyframe_frames` (the keyframe images
-themselves). Every frame is centre-cropped / resized to the backbone's working size
-(`pano3d.inference.resize`).
+themselves). Every frame is resized whole (centre-cropped first with `crop`) to the backbone's
+working size (`pano3d.inference.resize`).
 """
 
 from __future__ import annotations
@@ -48,11 +48,12 @@ import torch
 from pano3d.backbones.online.keyframes import linspace_keyframes
 from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
+from pano3d.geometry.lifting import reconcile_points
 from pano3d.inference.inputs import load_image
 from pano3d.inference.online import KeyframeState, render_chunk, update_keyframes
 from pano3d.inference.postprocess import PostprocessConfig, segment_queries
 from pano3d.inference.predictor import PredictOptions, cameras_from_geometry, postprocess_for
-from pano3d.inference.resize import crop_resize, online_target_size
+from pano3d.inference.resize import fit_frame, online_target_size
 from pano3d.layers.onednn_linear import onednn_inference
 from pano3d.runtime.precision import resolve_precision
 from pano3d.utils.atomic import atomic_dir
@@ -126,6 +127,7 @@ class StreamingOptions:
     write_npz: bool = True
     write_ply: bool = True
     compress_npz: bool = False
+    crop: bool = False  # centre-crop instead of resizing every frame whole (`inference.resize`)
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
     on_chunk: Callable[[int, int], None] | None = None  # called with (frames done, rss MiB)
 
@@ -139,6 +141,7 @@ class StreamingOptions:
             "precision": options.precision,
             "device": options.device,
             "postprocess": options.postprocess,
+            "crop": options.crop,
         }
         return cls(**{**shared, **overrides})
 
@@ -230,12 +233,16 @@ def stream_predict(
             raise UserError("no keyframes to predict on")
         first = key_items[0][1]
         resolution = options.resolution or model.default_resolution
-        size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size)
+        size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size, options.crop)
         with torch.inference_mode():
-            key_tensor = _to_tensor([crop_resize(img, size)[0] for _, img in key_items], device)
+            key_tensor = _to_tensor([fit_frame(img, size, options.crop)[0] for _, img in key_items], device)
             state = update_keyframes(model, key_tensor, precision.autocast)
         class_logits = state.class_logits.cpu()
         num_queries = class_logits.shape[0]
+        query_arrays = {"query_class_logits": class_logits.numpy()}  # for `pano3d query` on OUT
+        if state.query_embeddings is not None and model.logit_scale is not None:
+            query_arrays["query_embeddings"] = state.query_embeddings.cpu().numpy()
+            query_arrays["logit_scale"] = np.float32(model.logit_scale)
         del key_tensor, key_items
 
         # ------------------------------------------------------------ stream
@@ -269,7 +276,7 @@ def stream_predict(
                     if name in used:
                         name = f"{name}_{index:06d}"
                     used.add(name)
-                    batch.append((name, crop_resize(image, size)[0]))
+                    batch.append((name, fit_frame(image, size, options.crop)[0]))
                     if len(batch) == options.chunk:
                         done = flush(batch, done)
                         batch = []
@@ -299,6 +306,7 @@ def stream_predict(
                 "rss_mb_after_chunk": rss_trace,
             }
             (tmp / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+            np.savez(tmp / "queries.npz", **query_arrays)
         return StreamingSummary(
             out_dir,
             len(names),
@@ -323,6 +331,7 @@ def _process_chunk(
         out = render_chunk(model, _to_tensor(list(images), device), state, precision.autocast)
         points, local_points, conf = out.points, out.local_points, out.conf
         intrinsics, poses = cameras_from_geometry(local_points, points, conf)
+        points, _ = reconcile_points(local_points, points, poses)
         mask_logits = out.mask_logits.float().cpu()
         depth_np = local_points[..., 2].cpu().numpy()
         del out, local_points
@@ -349,12 +358,15 @@ def _process_chunk(
                 instance=instance[i],
                 camera_pose=poses_np[i],
                 intrinsics=intrinsics_np[i],
+                mask_logits=mask_logits[:, i].to(torch.float16).numpy(),  # (K, h, w)
             )
         valid = conf_np[i] >= config.min_confidence
-        if ply is not None:
+        if ply is not None:  # the panoptic labelling: each point's segment class (-1: none)
+            panoptic = np.array([-1] + [segment_class[k].class_id if k in segment_class else -1
+                                        for k in range(1, int(instance.max(initial=0)) + 1)], np.int32)
             ply.append(
                 points_np[i][valid], images[i][valid], conf_np[i][valid],
-                result.semantic[i][valid], instance[i][valid],
+                panoptic[instance[i][valid]], instance[i][valid],
             )  # fmt: skip
         ids, counts = np.unique(instance[i][valid], return_counts=True)
         for inst, count in zip(ids.tolist(), counts.tolist()):
