@@ -41,7 +41,7 @@ def onednn_bf16_linear() -> bool:
 
 @functools.cache
 def bf16_autocast() -> bool:
-    from pano3d.train.autocast import probe_bf16
+    from pano3d.runtime.precision import probe_bf16
 
     return probe_bf16(torch.device("cpu"))
 

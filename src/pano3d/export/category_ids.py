@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pano3d.classes import load_class_set
+
 BENCHMARK_SETS = ("scannet20", "nyu40", "scannet200")
 
 
@@ -26,8 +28,6 @@ class CategoryIds:
 
 def category_ids(class_names: list[str]) -> CategoryIds:
     """The ids of `class_names`: a benchmark's when the list is exactly one of `BENCHMARK_SETS`."""
-    from pano3d.classes import load_class_set
-
     for name in BENCHMARK_SETS:
         class_set = load_class_set(name)
         if list(class_set.names) == list(class_names):

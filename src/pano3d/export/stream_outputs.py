@@ -24,6 +24,7 @@ import numpy as np
 from pano3d.export.label_images import write_label_images
 from pano3d.export.names import frame_file_stems
 from pano3d.export.segments import coco_panoptic_document, segments_document, write_json
+from pano3d.export.writer import ExportOptions, write_outputs
 from pano3d.prediction import NPZ_NAME, Prediction, Segment
 from pano3d.utils.atomic import follow_umask
 
@@ -86,8 +87,6 @@ def write_stream_outputs(
 ) -> Prediction:
     """Add every output of a normal prediction to the stream folder `out_dir`; returns the
     subsample `Prediction` (the one saved as predictions.npz)."""
-    from pano3d.export.writer import ExportOptions, write_outputs
-
     out_dir = Path(out_dir)
     meta = json.loads((out_dir / "meta.json").read_text())
     queries = _read(out_dir / "queries.npz") if (out_dir / "queries.npz").exists() else {}
