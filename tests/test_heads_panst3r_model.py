@@ -1,0 +1,119 @@
+"""PanSt3R model: parity with the official code on the fixtures, parameter counts, portrait modes."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+
+from pano3d.heads.panst3r.config import panst3r_preset
+from pano3d.heads.panst3r.model import PanSt3R
+from panst3r_support import CALL_VIEWS, SCENES, fixture_model, rel_err, scene, scene_images
+
+TOL = 1e-4
+
+
+@functools.cache
+def _run(name: str, portrait: str = "official"):
+    trace: dict = {}
+    out = fixture_model(portrait).predict(scene_images(name), num_keyframes=4, trace=trace)
+    return out, trace
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_outputs_match_official(name):
+    out, _ = _run(name)
+    ref = scene(name)["outputs"]
+    assert out.keyframes == [0, 1, 3, 5]
+    assert rel_err(out.pred_logits, ref["pred_logits"][0]) < TOL
+    assert rel_err(out.out_queries, ref["out_queries"][:, 0]) < TOL
+    shapes = scene(name)["inputs"]["true_shape"]
+    for i, (H, W) in enumerate(shapes.tolist()):
+        official = ref[f"pointmaps/{i}"][0]
+        # quirk: official pointmaps of portrait views come back transposed (W, H, 7)
+        assert out.raw[i].shape == (H, W, 7)
+        raw = out.raw[i].transpose(0, 1) if H > W else out.raw[i]
+        assert rel_err(raw, official) < TOL
+        assert rel_err(out.pred_masks[i], ref[f"pred_masks/{i}"][0]) < TOL
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_intermediates_match_official(name):
+    _, trace = _run(name)
+    ref = scene(name)["trace"]
+    for k, view in enumerate(CALL_VIEWS[name]):
+        assert rel_err(trace[f"enc/{view}"], ref[f"PanSt3R.forward_must3r_encoder/0/out/0/{view}"]) < TOL
+        assert rel_err(trace[f"dino/{view}"], ref[f"PanSt3R.forward_dino/{k}/out"][0, 0]) < TOL
+        y = ref[f"panst3r.engine.must3r.inference_decoder_render/{k}/out/y_must3r"][0, 0]
+        assert rel_err(trace[f"dec/{view}"], y) < TOL
+        wrapper = f"PanopticDecoder._upscaler_wrapper/{k}/out"
+        assert rel_err(trace[f"memory/{view}"], ref[f"{wrapper}/0/0"][0]) < TOL
+        assert rel_err(trace[f"mask_features/{view}"], ref[f"{wrapper}/1"][0]) < TOL
+    for layer, logits in enumerate(trace["aux_logits"]):
+        official = ref[f"MaskTransformer.forward_prediction_heads/{layer}/out/outputs_class"][0]
+        assert rel_err(logits, official) < TOL
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_memory_matches_official(name):
+    out, _ = _run(name)
+    ref = scene(name)["trace"]
+    memory = out.memory
+    assert torch.equal(memory.labels, ref["must3r.engine.inference.inference_multi_ar/0/out/mem/1"])
+    # official memory mode norm_y stores norm_y(tokens); the converted folder caches keys / values
+    # (kv, same outputs): compare through the block's projection
+    for layer in range(memory.num_layers):
+        block = fixture_model().backbone.decoder.blocks_dec[layer]
+        official = ref[f"must3r.engine.inference.inference_multi_ar/0/out/mem/0/{layer}"]
+        keys, values = block.memory_keys_values(memory.layer(layer))
+        want_k, want_v = block.cross_attn.prepare_kv(official)
+        assert rel_err(keys, want_k) < TOL and rel_err(values, want_v) < TOL
+
+
+def test_native_portrait_mode():
+    """native mode: landscape views unchanged; a portrait view gets native-layout masks and
+    DINOv2 tokens in MUSt3R's order."""
+    official, trace_o = _run("mixed6")
+    native, trace_n = _run("mixed6", "native")
+    assert official.masks_transposed == [False, False, False, True, False, False]
+    assert native.masks_transposed == [False] * 6
+    assert native.pred_masks[3].shape == (16, 48, 32)
+    assert official.native_masks()[3].shape == (16, 48, 32)
+    dino_o = trace_o["dino/3"].reshape(4, 6, -1)  # official: transposed (landscape) grid
+    assert torch.allclose(trace_n["dino/3"].reshape(6, 4, -1), dino_o.transpose(0, 1))
+    land_o, _ = _run("land6")
+    land_n, _ = _run("land6", "native")
+    assert torch.allclose(land_o.pred_logits, land_n.pred_logits)
+    for a, b in zip(land_o.pred_masks, land_n.pred_masks):
+        assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize(
+    "version, total, decoder", [("v1", 878_891_009, 151_092_225), ("v2", 805_574_387, 77_775_603)]
+)
+def test_official_parameter_counts(version, total, decoder):
+    with torch.device("meta"):
+        model = PanSt3R(panst3r_preset(version))
+
+    def count(module):
+        return sum(p.numel() for p in module.parameters())
+
+    assert count(model) == total
+    assert count(model.panoptic_decoder) == decoder
+    assert count(model.dino_encoder) == 304_368_640
+    assert count(model.backbone) == 303_098_880 + 120_331_264
+    # official key count (1170 / 1244) plus the stored class embeddings
+    assert len(model.state_dict()) == {"v1": 1170, "v2": 1244}[version] + 1
+
+
+def test_loftup_shapes_portrait_native():
+    """v2 (no fixture): LoftUp mask features come back in the native layout for a portrait view."""
+    from pano3d.heads.panst3r.loftup import LoftUpUpscaler
+
+    torch.manual_seed(0)
+    up = LoftUpUpscaler(input_dim=24, dim=16, n_freqs=4, num_heads=2).eval()
+    tokens = torch.randn(1, 6 * 4, 24)
+    memory, masks = up(tokens, torch.rand(1, 3, 96, 64) * 2 - 1, (6, 4))
+    assert memory.shape == (1, 24, 6, 4) and masks.shape == (1, 16, 48, 32)
+    assert torch.isfinite(masks).all()

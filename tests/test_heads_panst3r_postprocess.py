@@ -1,0 +1,82 @@
+"""PanSt3R post-processing: identical label maps and segment lists to the official functions."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pano3d.heads.panst3r.postprocess import _probabilities, panoptic_postprocess, qubo_weights, solve_qubo
+from panst3r_support import FIXTURE, SCENES, scene
+
+QUBO_SEED = 1004  # the fixture's np.random.seed before the official call
+CALLS = {
+    "standard_v1": ("standard_v1", {}),
+    "standard_v2": ("standard_v2", {}),
+    "standard_v1_loose": ("standard_v1", {"cls_threshold": 0.93, "overlap_threshold": 0.1}),
+    "standard_v2_loose": ("standard_v2", {"cls_threshold": 0.93, "overlap_threshold": 0.1}),
+}
+
+
+def _official_inputs(name):
+    data = scene(name)
+    sizes = [tuple(s) for s in data["inputs"]["true_shape"].tolist()]
+    masks = [data["outputs"][f"pred_masks/{i}"][0] for i in range(len(sizes))]
+    return data["outputs"]["pred_logits"][0], masks, sizes
+
+
+def _check(name, key, result):
+    ref = scene(name)["postprocess"]
+    segments = json.loads((FIXTURE / f"{name}_segments.json").read_text())[key]
+    for i, pan in enumerate(result.pan):
+        official = ref[f"{key}/pan/{i}"]
+        assert torch.equal(pan.to(official.dtype), official), f"{key} view {i}"
+        if f"{key}/conf/{i}" in ref:
+            assert torch.allclose(result.conf[i], ref[f"{key}/conf/{i}"], rtol=1e-5, atol=1e-6)
+    assert result.segments == [{k: v for k, v in s.items() if k != "category_name(added)"} for s in segments]
+
+
+@pytest.mark.parametrize("name", SCENES)
+@pytest.mark.parametrize("key", sorted(CALLS))
+def test_standard_matches_official(name, key):
+    method, kwargs = CALLS[key]
+    result = panoptic_postprocess(method, *_official_inputs(name), **kwargs)
+    _check(name, key, result)
+    if key.endswith("loose"):
+        assert result.segments, "the loose thresholds must produce segments"
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_qubo_weights_match_official(name):
+    logits, masks, sizes = _official_inputs(name)
+    W = qubo_weights(_probabilities(masks, sizes))
+    official = scene(name)["postprocess"]["trace/postprocess.weight_from_masks/0/out/W"].numpy()
+    np.testing.assert_allclose(W, official, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SCENES)
+def test_qubo_matches_official(name):
+    _check(name, "qubo", panoptic_postprocess("qubo", *_official_inputs(name), seed=QUBO_SEED))
+
+
+def test_qubo_annealing_is_seeded_and_finds_the_optimum():
+    rng = np.random.default_rng(3)
+    W = rng.normal(size=(6, 6)).astype(np.float32)
+    W = (W + W.T) / 2
+    x1, e1 = solve_qubo(W, np.random.RandomState(5), num_iters=500, redo=4)
+    x2, e2 = solve_qubo(W, np.random.RandomState(5), num_iters=500, redo=4)
+    assert np.array_equal(x1, x2) and e1 == e2
+    brute = min(
+        (float(x @ W @ x + 1e-3 * x.mean()), tuple(x))
+        for x in (np.array([(b >> i) & 1 for i in range(6)]) for b in range(64))
+    )
+    assert e1 == pytest.approx(brute[0], abs=1e-6)
+
+
+def test_unknown_method_is_refused():
+    logits, masks, sizes = _official_inputs("land6")
+    with pytest.raises(ValueError, match="unknown post-processing"):
+        panoptic_postprocess("v3", logits, masks, sizes)
