@@ -251,13 +251,17 @@ def convert_checkpoint(
         reference = PanSt3R(config).state_dict()
     missing = [k for k in reference if k not in state]
     unexpected = [k for k in state if k not in reference]
-    if missing or unexpected:
-        raise UserError(describe_key_mismatch(missing, unexpected, "checkpoint"))
     wrong = [f"{k} {tuple(state[k].shape)} (expected {tuple(v.shape)})" for k, v in reference.items()
-             if state[k].shape != v.shape]  # fmt: skip
+             if k in state and state[k].shape != v.shape]  # fmt: skip
+    where = "checkpoint"
+    if any(k.startswith("dino_encoder.") for k in [*missing, *unexpected, *(w.split()[0] for w in wrong)]):
+        size = "the --dinov2 config" if folder is not None else "dinov2-large (no --dinov2 given)"
+        where = f"checkpoint (DINOv2 architecture from {size})"
+    if missing or unexpected:
+        raise UserError(describe_key_mismatch(missing, unexpected, where))
     if wrong:
         raise UserError(
-            f"checkpoint: tensor shapes do not match its constructor strings: {'; '.join(wrong[:8])}"
+            f"{where}: tensor shapes do not match the constructor strings: {'; '.join(wrong[:8])}"
         )
     return config, state
 
