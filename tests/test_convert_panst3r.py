@@ -165,15 +165,16 @@ def test_pickled_code_is_not_executed(tmp_path, capsys):
 def test_nested_constructor_strings_are_parsed_not_evaluated():
     name, kwargs = parse_nested_constructor(
         "PanopticDecoder(input_mixer=InputMixer(img_size=[512, 512], patch_size=16, in_dim=2816, "
-        "hidden_dim=768), upscaler=LoftUpUpscaler(input_dim=768, dim=384, output_stride=2, patch_size=16), mask_dim=384)",
+        "hidden_dim=768), upscaler=LoftUpUpscaler(input_dim=768, dim=384, output_stride=2, "
+        "patch_size=16), mask_dim=384)",
         {"PanopticDecoder", "InputMixer", "LoftUpUpscaler"},
         "test",
     )
     assert name == "PanopticDecoder" and kwargs["upscaler"][0] == "LoftUpUpscaler"
     cfg = decoder_config_from_constructor(
         "PanopticDecoder(input_mixer=InputMixer(img_size=[512, 512], patch_size=16, in_dim=2816, "
-        "hidden_dim=768, num_heads=12, num_layers=3, ff_dim_mult=4), upscaler=LoftUpUpscaler(input_dim=768, dim=384, "
-        "output_stride=2, patch_size=16), mask_dim=384, label_mode='sigmoid', text_encoder='siglip')"
+        "hidden_dim=768, num_heads=12, num_layers=3, ff_dim_mult=4), "
+        "upscaler=LoftUpUpscaler(input_dim=768, dim=384, output_stride=2, patch_size=16), mask_dim=384, label_mode='sigmoid', text_encoder='siglip')"
     )
     assert cfg.upscaler.kind == "loftup" and cfg.mask_dim == 384 and cfg.input_mixer.num_layers == 3
     with pytest.raises(UserError, match="not supported"):
