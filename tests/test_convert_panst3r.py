@@ -174,7 +174,8 @@ def test_nested_constructor_strings_are_parsed_not_evaluated():
     cfg = decoder_config_from_constructor(
         "PanopticDecoder(input_mixer=InputMixer(img_size=[512, 512], patch_size=16, in_dim=2816, "
         "hidden_dim=768, num_heads=12, num_layers=3, ff_dim_mult=4), "
-        "upscaler=LoftUpUpscaler(input_dim=768, dim=384, output_stride=2, patch_size=16), mask_dim=384, label_mode='sigmoid', text_encoder='siglip')"
+        "upscaler=LoftUpUpscaler(input_dim=768, dim=384, output_stride=2, patch_size=16), "
+        "mask_dim=384, label_mode='sigmoid', text_encoder='siglip')"
     )
     assert cfg.upscaler.kind == "loftup" and cfg.mask_dim == 384 and cfg.input_mixer.num_layers == 3
     with pytest.raises(UserError, match="not supported"):
