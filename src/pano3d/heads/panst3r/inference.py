@@ -51,6 +51,36 @@ def _group(encoded, index: int, size) -> DecoderGroup:
     return DecoderGroup(tokens[None, None], pos[None, None], tuple(size))
 
 
+def build_memory(model, encoded, sizes, views: Sequence[int]) -> Memory:
+    """Memory of views `views` (keyframes, in order) in batches [2, 1, 1, ...], each batch grouped
+    by image size in sorted (H, W) order, one view per group (official `inference_multi_ar`)."""
+    memory = None
+    start = 0
+    for count in memory_batches(len(views)):
+        batch = list(views[start : start + count])
+        start += count
+        order = [batch[g[0]] for g in group_by_size([sizes[i] for i in batch], 1)]
+        memory = model.backbone.decode_groups([_group(encoded, v, sizes[v]) for v in order], memory).memory
+    return memory
+
+
+def stack_order(sizes, views: Sequence[int]) -> list[int]:
+    """`views` grouped by image size in sorted (H, W) order (official `stack_views`, max_bs=1)."""
+    return [views[g[0]] for g in group_by_size([sizes[i] for i in views], 1)]
+
+
+def render_view(model, memory: Memory, image: torch.Tensor, encoded_view, trace=None, key: str = ""):
+    """One view rendered against `memory` -> (raw (H, W, 7), `PanSt3R.view_features` tuple)."""
+    tokens, pos = encoded_view
+    group = DecoderGroup(tokens[None, None], pos[None, None], tuple(image.shape[-2:]))
+    out = model.backbone.decode_groups([group], memory, render=True)
+    dec = out.features[0][-1][0, 0]
+    if trace is not None:
+        trace[f"enc/{key}"] = tokens
+        trace[f"dec/{key}"] = dec
+    return out.raw[0][0, 0], model.view_features(tokens, pos, dec, image, trace, key)
+
+
 @torch.no_grad()
 def predict_multi_view(
     model, images: Sequence[torch.Tensor], num_keyframes: int, class_embeddings: torch.Tensor, trace=None
@@ -59,38 +89,20 @@ def predict_multi_view(
     n = len(images)
     if n == 0:
         raise ValueError("no images")
-    backbone = model.backbone
-    encoded = encode_views(backbone, list(images), normalized=True, max_batch=1)
+    encoded = encode_views(model.backbone, list(images), normalized=True, max_batch=1)
     sizes = [tuple(im.shape[-2:]) for im in images]
     keyframes = linspace_keyframes(n, num_keyframes)
     others = sorted(set(range(n)) - set(keyframes))
-
-    memory = None
-    start = 0
-    for count in memory_batches(len(keyframes)):
-        batch = keyframes[start : start + count]
-        start += count
-        groups = [
-            _group(encoded, batch[g[0]], sizes[batch[g[0]]])
-            for g in group_by_size([sizes[i] for i in batch], 1)
-        ]
-        memory = backbone.decode_groups(groups, memory).memory
+    memory = build_memory(model, encoded, sizes, keyframes)
 
     raw: list = [None] * n
     masks: list = [None] * n
     transposed: list = [False] * n
-
-    def render(view: int):
-        out = backbone.decode_groups([_group(encoded, view, sizes[view])], memory, render=True)
-        raw[view] = out.raw[0][0, 0]
-        dec = out.features[0][-1][0, 0]
-        if trace is not None:
-            trace[f"enc/{view}"] = encoded[view][0]
-            trace[f"dec/{view}"] = dec
-        return model.view_features(encoded[view][0], encoded[view][1], dec, images[view], trace, str(view))
-
-    stacked = [keyframes[g[0]] for g in group_by_size([sizes[i] for i in keyframes], 1)]
-    feats = [render(v) for v in stacked]
+    stacked = stack_order(sizes, keyframes)
+    feats = []
+    for view in stacked:
+        raw[view], f = render_view(model, memory, images[view], encoded[view], trace, str(view))
+        feats.append(f)
     out = model.panoptic_decoder.mask_transformer(
         [f[0] for f in feats], [f[1] for f in feats], [f[2] for f in feats], class_embeddings
     )
@@ -100,7 +112,9 @@ def predict_multi_view(
     queries = out["out_queries"]
     heads = model.panoptic_decoder.mask_transformer.heads
     for view in others:
-        _, _, mask_features, transposed[view] = render(view)
+        raw[view], (_, _, mask_features, transposed[view]) = render_view(
+            model, memory, images[view], encoded[view], trace, str(view)
+        )
         masks[view] = heads(queries, [mask_features], class_embeddings)[1][0][0]
     if trace is not None:
         trace["aux_logits"] = [a["pred_logits"][0] for a in out["aux_outputs"]]
