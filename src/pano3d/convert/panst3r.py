@@ -204,10 +204,12 @@ def convert_checkpoint(
     checkpoint: Any,
     dinov2_folder: str | Path | None = None,
     embed=None,
+    text_encoder_folder: str | Path | None = None,
 ) -> tuple[PanSt3RConfig, dict[str, torch.Tensor]]:
     """Loaded official checkpoint -> (config, state dict), validated key by key and shape by shape.
 
-    embed: optional callable text-encoder kind -> (class names, (C, lang_dim) embeddings)."""
+    embed: optional callable text-encoder kind -> (class names, (C, lang_dim) embeddings);
+    text_encoder_folder: recorded in the config (for `--classes` / `query` later)."""
     if not isinstance(checkpoint, dict) or not {"weights", "args"} <= set(checkpoint):
         keys = sorted(checkpoint) if isinstance(checkpoint, dict) else type(checkpoint).__name__
         raise UserError(f"not a PanSt3R checkpoint: expected keys 'weights', 'args', found {keys}")
@@ -238,6 +240,7 @@ def convert_checkpoint(
         class_names=names,
         portrait="official",
         postprocess=postprocess,
+        text_encoder_folder=str(Path(text_encoder_folder).resolve()) if text_encoder_folder else "",
     )
     config.validate()
     weights = checkpoint["weights"]
@@ -285,14 +288,13 @@ def convert_panst3r(
         raise UserError("--classes needs --text-encoder (the folder of the text model that embeds them)")
     embed = None
     if text_encoder_folder is not None:
-        from pano3d.heads.panst3r.text import embed_class_names, load_text_tower
+        from pano3d.heads.panst3r.text import embed_class_names
 
         def embed(kind: str) -> tuple[list[str], torch.Tensor]:
             names = list(load_class_set(classes or "scannetpp100").names)
-            tokenizer, model = load_text_tower(text_encoder_folder, kind)
-            return names, embed_class_names(tokenizer, model, names, kind)
+            return names, embed_class_names(text_encoder_folder, names, kind)
 
-    config, state = convert_checkpoint(checkpoint, dinov2_folder, embed)
+    config, state = convert_checkpoint(checkpoint, dinov2_folder, embed, text_encoder_folder)
     provenance = {
         "source": f"official PanSt3R checkpoint {Path(src).name} (naver/panst3r)",
         "epoch": checkpoint.get("epoch"),

@@ -110,7 +110,9 @@ class PanSt3RConfig:
     class_names: the class set whose text embeddings the folder holds (`class_embeddings` buffer,
                  (C, lang_dim), L2-normalised); predicting needs no text model for these.
     postprocess: the checkpoint's `postprocess_default`.
-    num_keyframes: keyframes of the memory (linspace), the demo's default 4... chosen by the user.
+    num_keyframes: default keyframes of the memory (linspace).
+    text_encoder_folder: the local Hugging Face folder of the text tower the class embeddings came
+                 from ("" if unknown); `--classes` and `query` use it.
     """
 
     backbone: OnlineBackboneConfig = field(default_factory=lambda: online_preset("official_512"))
@@ -120,6 +122,7 @@ class PanSt3RConfig:
     portrait: PortraitMode = "native"
     postprocess: PostprocessKind = "standard_v2"
     num_keyframes: int = 8
+    text_encoder_folder: str = ""
 
     @property
     def in_dim(self) -> int:

@@ -56,16 +56,30 @@ def load_text_tower(folder: str | Path, kind: str):
     return tokenizer, model.eval()
 
 
-@torch.no_grad()
-def embed_class_names(
-    tokenizer, model, names: Sequence[str], kind: str, batch_size: int = 32
-) -> torch.Tensor:
-    """names -> (C, D) float32 L2-normalised embeddings (official `TextEncoder.forward`)."""
-    template, tokenizer_args = TEMPLATES[kind]
-    prompts = [template.format(n) for n in names]
-    out = []
-    for i in range(0, len(prompts), batch_size):
-        inputs = tokenizer(prompts[i : i + batch_size], return_tensors="pt", **tokenizer_args)
-        out.append(model(**inputs).pooler_output.float())
-    emb = torch.cat(out) if out else torch.zeros(0, EMBED_DIMS[kind])
-    return emb / emb.norm(dim=-1, keepdim=True)
+class PanSt3RTextEncoder:
+    """pano3d text-encoder protocol (`pano3d.text.encoders`) over a PanSt3R text tower.
+
+    Spec `panst3r:KIND:FOLDER`; `encode` takes finished prompts (the template already applied)."""
+
+    def __init__(self, kind: str, folder: str | Path) -> None:
+        self.kind = kind
+        self.spec = f"panst3r:{kind}:{folder}"
+        self.dim = EMBED_DIMS.get(kind, 0)
+        self._tokenizer, self._model = load_text_tower(folder, kind)
+
+    @torch.no_grad()
+    def encode(self, prompts: Sequence[str], batch_size: int = 32):
+        """prompts -> (T, D) float32 numpy, L2-normalised (official `TextEncoder.forward`)."""
+        tokenizer_args = TEMPLATES[self.kind][1]
+        out = []
+        for i in range(0, len(prompts), batch_size):
+            inputs = self._tokenizer(list(prompts[i : i + batch_size]), return_tensors="pt", **tokenizer_args)
+            out.append(self._model(**inputs).pooler_output.float())
+        emb = torch.cat(out) if out else torch.zeros(0, self.dim)
+        return (emb / emb.norm(dim=-1, keepdim=True)).numpy()
+
+
+def embed_class_names(folder: str | Path, names: Sequence[str], kind: str) -> torch.Tensor:
+    """names -> (C, D) float32 L2-normalised embeddings of the kind's prompt template."""
+    template = TEMPLATES[kind][0]
+    return torch.from_numpy(PanSt3RTextEncoder(kind, folder).encode([template.format(n) for n in names]))
