@@ -80,10 +80,17 @@ def build_options(args: argparse.Namespace):
 
 
 def load_model(name: str, device: str):
-    from pano3d.model import Pano3D
+    """A Pano3D model, or a PanSt3R one for a folder written by `pano3d convert panst3r`."""
+    from pano3d.model.io import load_model_folder
 
     check_device(device)
-    return Pano3D.from_pretrained(name, device=device)
+    return load_model_folder(name, device=device)
+
+
+def is_panst3r(model) -> bool:
+    from pano3d.heads.panst3r.model import PanSt3R
+
+    return isinstance(model, PanSt3R)
 
 
 def check_device(device: str) -> None:
@@ -140,7 +147,12 @@ def run(args: argparse.Namespace) -> int:
 
     export = ExportOptions(voxel_size=args.voxel_size, colmap=not args.no_colmap, glb=not args.no_glb)
     export.validate()
-    prediction = Predictor(model, options).predict(frames)
+    if is_panst3r(model):
+        from pano3d.heads.panst3r.predict import predict_panst3r
+
+        prediction = predict_panst3r(model.to(args.device), frames, options)
+    else:
+        prediction = Predictor(model, options).predict(frames)
     out = prediction.save(args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)
     return 0
@@ -154,6 +166,14 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
     if args.max_frames is not None:
         paths = paths[: args.max_frames]
     model = load_model(args.model, args.device)
+    if is_panst3r(model):
+        from pano3d.heads.panst3r.adapter import PanSt3RAdapter
+
+        if options.classes:
+            raise UserError(
+                "--classes with --stream is not supported for PanSt3R folders; re-convert with --classes"
+            )
+        model = PanSt3RAdapter(model)
     if model.config.backbone != "online":
         raise UserError("--stream needs a model with the online backbone (this one is all-to-all)")
     streaming = StreamingOptions.from_predict_options(options)

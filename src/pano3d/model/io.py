@@ -106,6 +106,18 @@ def load_pano3d(
     raise UserError(f"{path}: architecture {architecture!r} is not a Pano3D model; allowed: {allowed}")
 
 
+def load_model_folder(path_or_name: str | Path, device: str | torch.device = "cpu"):
+    """A Pano3D model (`load_pano3d`) or, for a folder of architecture "panst3r" (written by
+    `pano3d convert panst3r`), a `pano3d.heads.panst3r.PanSt3R`."""
+    path = resolve_model_path(path_or_name)
+    architecture, _ = read_backbone_config(path)
+    if architecture == "panst3r":
+        from pano3d.heads.panst3r.io import load_panst3r
+
+        return load_panst3r(path, device=device)
+    return load_pano3d(path, device=device)
+
+
 def _checked_materialised(model: Pano3D, path: Path) -> Pano3D:
     """Every parameter and buffer must have come from the file (none left on the meta device)."""
     left = [name for name, t in [*model.named_parameters(), *model.named_buffers()] if t.is_meta]

@@ -10,6 +10,8 @@ folder records which one in `config.json`). Encoders are chosen by a spec string
 - `open_clip:ARCH:CHECKPOINT` : an OpenCLIP text tower from a local checkpoint file.
 - `hf:FOLDER` : a local Hugging Face CLIP / SigLIP folder (config + weights), loaded with
   `local_files_only=True`.
+- `panst3r:KIND:FOLDER` : the text tower of a converted PanSt3R model (KIND siglip / siglip2 /
+  clip) from a local Hugging Face folder, tokenised and pooled as the official PanSt3R code does.
 - `hash:DIM` : a deterministic bag-of-character-n-grams embedding with no weights at all; only
   for tests and for machines where no encoder is installed.
 """
@@ -151,8 +153,14 @@ def parse_encoder_spec(spec: str) -> tuple[str, list[str]]:
         return kind, [arch, ckpt]
     if kind == "hf" and rest:
         return kind, [rest]
+    if kind == "panst3r":
+        tower, _, folder = rest.partition(":")
+        if tower not in ("siglip", "siglip2", "clip") or not folder:
+            raise UserError(f"text encoder spec {spec!r}: use panst3r:siglip|siglip2|clip:FOLDER")
+        return kind, [tower, folder]
     raise UserError(
-        f"unknown text encoder {spec!r}; allowed: minilm, hash:DIM, open_clip:ARCH:CHECKPOINT, hf:FOLDER"
+        f"unknown text encoder {spec!r}; allowed: minilm, hash:DIM, open_clip:ARCH:CHECKPOINT, hf:FOLDER, "
+        "panst3r:KIND:FOLDER"
     )
 
 
@@ -169,6 +177,10 @@ def get_text_encoder(spec: str = DEFAULT_ENCODER) -> TextEncoder:
             encoder = HashTextEncoder(int(args[0]))
         elif kind == "open_clip":
             encoder = OpenClipTextEncoder(args[0], Path(args[1]).expanduser())
+        elif kind == "panst3r":
+            from pano3d.heads.panst3r.text import PanSt3RTextEncoder
+
+            encoder = PanSt3RTextEncoder(args[0], Path(args[1]).expanduser())
         else:
             encoder = HFTextEncoder(Path(args[0]).expanduser())
         _ENCODERS[spec] = encoder

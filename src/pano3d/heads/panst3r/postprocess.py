@@ -39,9 +39,13 @@ STANDARD = {
 
 @dataclass
 class PanopticResult:
+    """selected: QUBO only, the query indices the annealing kept (a segment's official `query_id`
+    indexes this list)."""
+
     pan: list[torch.Tensor]
     conf: list[torch.Tensor]
     segments: list[dict] = field(default_factory=list)
+    selected: list[int] = field(default_factory=list)
 
 
 def _probabilities(masks: Sequence[torch.Tensor], sizes: Sequence[tuple[int, int]]) -> torch.Tensor:
@@ -198,7 +202,7 @@ def panoptic_qubo(
             "id": len(segments) + 1, "query_id": int(inst), "class_prob": float(cls_probs[inst]),
             "mask_conf": float(mask_conf), "category_id": int(cls_ids[inst]), "area": int(where.sum()),
         })  # fmt: skip
-    return PanopticResult(_crop(pan, sizes), _crop(conf, sizes), segments)
+    return PanopticResult(_crop(pan, sizes), _crop(conf, sizes), segments, np.flatnonzero(solution).tolist())
 
 
 def panoptic_postprocess(

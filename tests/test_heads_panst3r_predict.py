@@ -1,0 +1,119 @@
+"""End to end: convert the fixture checkpoint, `pano3d predict` / `--stream` / `query` on it."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from PIL import Image
+
+from pano3d.cli.main import main
+from pano3d.data.synth.generate import generate_scene
+from pano3d.heads.panst3r.io import load_panst3r
+from pano3d.heads.panst3r.predict import predict_panst3r
+from pano3d.inference.inputs import InputFrames
+from pano3d.inference.prediction import Prediction
+from pano3d.inference.predictor import PredictOptions
+from panst3r_support import CLASSES, FIXTURE, dinov2_config_folder, rel_err, scene, siglip_folder
+
+
+@pytest.fixture(scope="module")
+def assets(tmp_path_factory):
+    pytest.importorskip("transformers")
+    pytest.importorskip("sentencepiece")
+    root = tmp_path_factory.mktemp("panst3r_e2e")
+    classes = root / "classes.txt"
+    classes.write_text("\n".join(CLASSES) + "\n")
+    args = ["convert", "panst3r", str(FIXTURE / "checkpoint.pth"), str(root / "model"),
+            "--dinov2", str(dinov2_config_folder(root)), "--text-encoder", str(siglip_folder(root)),
+            "--classes", str(classes)]  # fmt: skip
+    assert main(args) == 0
+    frames = generate_scene(11, frames=6, size=(96, 64))
+    images = root / "images"
+    images.mkdir()
+    for i, image in enumerate(frames.images):
+        Image.fromarray(image).save(images / f"frame_{i}.png")
+    return root
+
+
+def _predict(assets, out, *extra):
+    argv = ["predict", str(assets / "images"), "-o", str(out), "--model", str(assets / "model"), "--quiet"]
+    assert main([*argv, "--resolution", "96", "--keyframes", "4", *extra]) == 0
+
+
+def test_predict_writes_and_rereads_every_output(assets, tmp_path):
+    out = tmp_path / "out"
+    _predict(assets, out)
+    pred = Prediction.load(out)
+    n, h, w = pred.confidence.shape
+    assert (n, h, w) == (6, 64, 96) and pred.class_names == CLASSES
+    assert any("PanSt3R: 4 keyframes" in note for note in pred.notes)
+    kept = pred.confidence >= pred.min_confidence
+    cloud = trimesh.load(out / "points.ply", process=False)
+    assert len(cloud.vertices) == int(kept.sum())
+    vertex = cloud.metadata["_ply_raw"]["vertex"]["data"]
+    np.testing.assert_array_equal(np.asarray(vertex["instance"]), pred.instance[kept])
+    np.testing.assert_allclose(np.asarray(cloud.vertices), pred.points[kept], rtol=1e-6)
+    segments = json.loads((out / "segments.json").read_text())["segments"]
+    assert set(np.unique(pred.instance)) - {0} <= {s["id"] for s in segments}
+    for i, name in enumerate(pred.frame_names):
+        rgb = np.asarray(Image.open(out / "panoptic" / f"{name}.png").convert("RGB")).astype(np.int64)
+        np.testing.assert_array_equal(rgb[..., 0] + 256 * rgb[..., 1] + 65536 * rgb[..., 2], pred.instance[i])
+    assert (out / "colmap" / "sparse" / "0" / "images.txt").is_file()
+    assert (out / "viewer.html").stat().st_size > 10_000
+    assert pred.depth.shape == (n, h, w) and pred.query_mask_logits.shape[:2] == (16, 6)
+    assert pred.text_encoder.startswith("panst3r:siglip:")
+    # query: relevance from the SigLIP tower recorded in the folder
+    assert main(["query", str(out), "bed", "a wooden floor"]) == 0
+    relevance = (
+        np.load(out / "query" / "relevance.npy") if (out / "query" / "relevance.npy").exists() else None
+    )
+    assert (out / "query").is_dir() and any((out / "query").iterdir())
+    if relevance is not None:
+        assert not np.allclose(relevance[0], relevance[1])
+
+
+def test_predict_stream(assets, tmp_path):
+    out = tmp_path / "stream"
+    _predict(assets, out, "--stream")
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["num_frames"] == 6 and meta["class_names"] == CLASSES
+    assert len(list((out / "frames").iterdir())) == 6
+    frame = np.load(out / "frames" / "frame_0.npz")
+    assert frame["points"].shape == (*meta["size"], 3)
+
+
+def test_api_predict_reproduces_official_masks_and_qubo_segments(assets):
+    """On the fixture frames (already 64x96: no resize) the predict path gives the official masks;
+    QUBO gives segments whose ids are the same in every frame."""
+    model = load_panst3r(assets / "model")
+    images = [((scene("land6")["inputs"][f"img/{i}"] + 1) * 127.5).round().byte().permute(1, 2, 0).numpy()
+              for i in range(6)]  # fmt: skip
+    frames = InputFrames(images, [f"v{i}" for i in range(6)], [])
+    pred = predict_panst3r(
+        model, frames, PredictOptions(keyframes=4, resolution=96), method="qubo", seed=1004
+    )
+    official = scene("land6")["outputs"]
+    for i in range(6):
+        mask = torch.from_numpy(pred.query_mask_logits[:, i].astype(np.float32))
+        assert rel_err(mask, official[f"pred_masks/{i}"][0]) < 1e-2  # stored in float16
+    assert pred.segments and all(s.query_indices for s in pred.segments)
+    ids = {s.id for s in pred.segments}
+    assert set(np.unique(pred.instance)) - {0} == ids
+    for s in pred.segments:
+        assert (pred.semantic[pred.instance == s.id] == s.class_id).all()
+
+
+def test_predict_refuses_a_folder_without_classes(tmp_path, capsys):
+    assert main(["convert", "panst3r", str(FIXTURE / "checkpoint.pth"), str(tmp_path / "m"),
+                 "--dinov2", str(dinov2_config_folder(tmp_path))]) == 0  # fmt: skip
+    frames = tmp_path / "f"
+    frames.mkdir()
+    Image.fromarray(np.zeros((64, 96, 3), np.uint8)).save(frames / "a.png")
+    argv = ["predict", str(frames), "-o", str(tmp_path / "o"), "--model", str(tmp_path / "m"), "--quiet"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "no class embeddings" in err and err.count("\n") == 1
