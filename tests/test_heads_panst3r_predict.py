@@ -71,7 +71,8 @@ def test_predict_writes_and_rereads_every_output(assets, tmp_path):
     relevance = (
         np.load(out / "query" / "relevance.npy") if (out / "query" / "relevance.npy").exists() else None
     )
-    assert (out / "query").is_dir() and any((out / "query").iterdir())
+    relevance = np.load(out / "query" / "relevance.npz")["relevance"].astype(np.float32)
+    assert relevance.shape == (2, n, h, w) and not np.allclose(relevance[0], relevance[1])
     if relevance is not None:
         assert not np.allclose(relevance[0], relevance[1])
 
@@ -105,6 +106,11 @@ def test_api_predict_reproduces_official_masks_and_qubo_segments(assets):
     assert set(np.unique(pred.instance)) - {0} == ids
     for s in pred.segments:
         assert (pred.semantic[pred.instance == s.id] == s.class_id).all()
+    # query data: scale * cos(query, class text) is the class logit, and the no-object logit is 0, so
+    # a single text's relevance weight softmax([logit, 0])[0] is PanSt3R's sigmoid class score
+    cos = pred.query_embeddings @ model.class_embeddings.numpy().T
+    np.testing.assert_allclose(pred.logit_scale * cos, pred.query_class_logits[:, :-1], rtol=1e-4, atol=1e-4)
+    assert (pred.query_class_logits[:, -1] == 0).all()
 
 
 def test_predict_refuses_a_folder_without_classes(tmp_path, capsys):
