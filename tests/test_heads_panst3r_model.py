@@ -117,3 +117,35 @@ def test_loftup_shapes_portrait_native():
     memory, masks = up(tokens, torch.rand(1, 3, 96, 64) * 2 - 1, (6, 4))
     assert memory.shape == (1, 24, 6, 4) and masks.shape == (1, 16, 48, 32)
     assert torch.isfinite(masks).all()
+
+
+def test_tiny_v2_folder_round_trip_and_portrait_layout(tmp_path):
+    """A v2-style model (input mixer + LoftUp) saves, reloads and predicts; LoftUp portrait masks
+    are native in both portrait modes."""
+    from pano3d.backbones.io import save_backbone_folder
+    from pano3d.backbones.online.config import online_preset
+    from pano3d.heads.panst3r.config import (
+        Dinov2Config,
+        InputMixerConfig,
+        PanopticDecoderConfig,
+        PanSt3RConfig,
+        UpscalerConfig,
+    )
+    from pano3d.heads.panst3r.io import load_panst3r
+    from pano3d.heads.panst3r.model import ARCHITECTURE
+
+    decoder = PanopticDecoderConfig(
+        input_mixer=InputMixerConfig(32, 2, 1, 2), upscaler=UpscalerConfig(kind="loftup", dim=16, n_freqs=4),
+        hidden_dim=32, mask_dim=16, ff_dim=64, num_queries=8, num_heads=4, dec_layers=2,
+    )  # fmt: skip
+    config = PanSt3RConfig(online_preset("tiny"), Dinov2Config(32, 2, 2), decoder, ["a", "b"], "official")
+    torch.manual_seed(0)
+    model = PanSt3R(config).eval()
+    model.class_embeddings.copy_(torch.nn.functional.normalize(torch.randn(2, 768), dim=-1))
+    save_backbone_folder(model, config, tmp_path / "m", ARCHITECTURE)
+    again = load_panst3r(tmp_path / "m")
+    images = [torch.rand(3, 64, 96) * 2 - 1, torch.rand(3, 96, 64) * 2 - 1, torch.rand(3, 64, 96) * 2 - 1]
+    first, second = model.predict(images, 2), again.predict(images, 2)
+    assert torch.equal(first.pred_logits, second.pred_logits)
+    assert [tuple(m.shape) for m in first.pred_masks] == [(8, 32, 48), (8, 48, 32), (8, 32, 48)]
+    assert first.masks_transposed == [False, False, False]
