@@ -94,10 +94,23 @@ def build_options(args: argparse.Namespace):
 
 
 def load_model(name: str, device: str):
+    """A Pano3D model, or a PanSt3R one for a folder written by `pano3d convert panst3r`."""
+    from pano3d.backbones.io import read_backbone_config
+    from pano3d.heads.panst3r.io import load_panst3r
     from pano3d.model import Pano3D
+    from pano3d.model.io import resolve_model_path
 
     check_device(device)
-    return Pano3D.from_pretrained(name, device=device)
+    path = resolve_model_path(name)
+    if read_backbone_config(path)[0] == "panst3r":
+        return load_panst3r(path, device=device)
+    return Pano3D.from_pretrained(path, device=device)
+
+
+def is_panst3r(model) -> bool:
+    from pano3d.heads.panst3r.model import PanSt3R
+
+    return isinstance(model, PanSt3R)
 
 
 def check_device(device: str) -> None:
@@ -183,7 +196,12 @@ def run(args: argparse.Namespace) -> int:
         voxel_size=args.voxel_size, colmap=not args.no_colmap, glb=not args.no_glb, overwrite=args.overwrite
     )
     export.validate()
-    prediction = Predictor(model, options).predict(frames)
+    if is_panst3r(model):
+        from pano3d.heads.panst3r.predict import predict_panst3r
+
+        prediction = predict_panst3r(model.to(args.device), frames, options)
+    else:
+        prediction = Predictor(model, options).predict(frames)
     check_some_points_kept(prediction)
     out = write_outputs(prediction, args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)
@@ -215,6 +233,14 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
 
     frames = _stream_source(args)
     model = load_model(args.model, args.device)
+    if is_panst3r(model):
+        from pano3d.heads.panst3r.adapter import PanSt3RAdapter
+
+        if options.classes:
+            raise UserError(
+                "--classes with --stream is not supported for PanSt3R folders; re-convert with --classes"
+            )
+        model = PanSt3RAdapter(model)
     if model.config.backbone != "online":
         raise UserError("--stream needs a model with the online backbone (this one is all-to-all)")
     total = len(frames)  # a video is decoded once to count its frames
