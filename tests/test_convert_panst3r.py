@@ -13,9 +13,9 @@ from pano3d.cli.main import main
 from pano3d.convert.panst3r import decoder_config_from_constructor, parse_nested_constructor
 from pano3d.convert.safe_load import load_checkpoint
 from pano3d.errors import UserError
-from pano3d.heads.panst3r.io import load_panst3r
 from pano3d.model.io import read_provenance
-from panst3r_support import (
+from pano3d.panst3r.io import load_panst3r
+from support.panst3r_support import (
     CLASSES,
     FIXTURE,
     dinov2_config_folder,

@@ -19,7 +19,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("geometry", "layers", "runtime"),
     ("prediction", "data"),
     ("backbones", "heads"),
-    ("model", "losses"),
+    ("model", "losses", "panst3r"),
     ("export", "convert", "train"),
     ("inference",),
     ("eval",),

@@ -96,9 +96,9 @@ def build_options(args: argparse.Namespace):
 def load_model(name: str, device: str):
     """A Pano3D model, or a PanSt3R one for a folder written by `pano3d convert panst3r`."""
     from pano3d.backbones.io import read_backbone_config
-    from pano3d.heads.panst3r.io import load_panst3r
     from pano3d.model import Pano3D
     from pano3d.model.io import resolve_model_path
+    from pano3d.panst3r.io import load_panst3r
 
     check_device(device)
     path = resolve_model_path(name)
@@ -108,7 +108,7 @@ def load_model(name: str, device: str):
 
 
 def is_panst3r(model) -> bool:
-    from pano3d.heads.panst3r.model import PanSt3R
+    from pano3d.panst3r.model import PanSt3R
 
     return isinstance(model, PanSt3R)
 
@@ -197,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
     )
     export.validate()
     if is_panst3r(model):
-        from pano3d.heads.panst3r.predict import predict_panst3r
+        from pano3d.inference.panst3r import predict_panst3r
 
         prediction = predict_panst3r(model.to(args.device), frames, options)
     else:
@@ -234,7 +234,7 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
     frames = _stream_source(args)
     model = load_model(args.model, args.device)
     if is_panst3r(model):
-        from pano3d.heads.panst3r.adapter import PanSt3RAdapter
+        from pano3d.inference.panst3r_adapter import PanSt3RAdapter
 
         if options.classes:
             raise UserError(

@@ -28,19 +28,21 @@ from typing import Any
 import torch
 
 from pano3d.backbones.io import describe_key_mismatch, save_backbone_folder
+from pano3d.classes.class_set import load_class_set
 from pano3d.config import to_dict
 from pano3d.convert.must3r import config_from_constructors
 from pano3d.convert.safe_load import load_checkpoint, parse_constructor
 from pano3d.errors import UserError
-from pano3d.heads.panst3r.config import (
+from pano3d.panst3r.config import (
     Dinov2Config,
     InputMixerConfig,
     PanopticDecoderConfig,
     PanSt3RConfig,
     UpscalerConfig,
 )
-from pano3d.heads.panst3r.dinov2 import canonical_dinov2_keys
-from pano3d.heads.panst3r.model import ARCHITECTURE, PanSt3R
+from pano3d.panst3r.dinov2 import canonical_dinov2_keys
+from pano3d.panst3r.model import ARCHITECTURE, PanSt3R
+from pano3d.text.panst3r_tower import embed_class_names
 from pano3d.utils.atomic import check_replaceable_dir
 
 LICENCE = (
@@ -280,16 +282,12 @@ def convert_panst3r(
 
     classes: a class set name or class file (default scannetpp100); used only with a text encoder
     (without one the folder holds no class embeddings and predicting asks for them)."""
-    from pano3d.classes.class_set import load_class_set
-
     check_replaceable_dir(out, ("model.safetensors",), "a model folder", keep=(src,))
     checkpoint = load_checkpoint(src)
     if classes is not None and text_encoder_folder is None:
         raise UserError("--classes needs --text-encoder (the folder of the text model that embeds them)")
     embed = None
     if text_encoder_folder is not None:
-        from pano3d.heads.panst3r.text import embed_class_names
-
         def embed(kind: str) -> tuple[list[str], torch.Tensor]:
             names = list(load_class_set(classes or "scannetpp100").names)
             return names, embed_class_names(text_encoder_folder, names, kind)

@@ -27,6 +27,7 @@ from typing import Protocol
 import numpy as np
 
 from pano3d.errors import UserError
+from pano3d.text.panst3r_tower import PanSt3RTextEncoder
 
 DEFAULT_ENCODER = "minilm"
 
@@ -178,8 +179,6 @@ def get_text_encoder(spec: str = DEFAULT_ENCODER) -> TextEncoder:
         elif kind == "open_clip":
             encoder = OpenClipTextEncoder(args[0], Path(args[1]).expanduser())
         elif kind == "panst3r":
-            from pano3d.heads.panst3r.text import PanSt3RTextEncoder
-
             encoder = PanSt3RTextEncoder(args[0], Path(args[1]).expanduser())
         else:
             encoder = HFTextEncoder(Path(args[0]).expanduser())

@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file
 
-FIXTURE = Path(__file__).parent / "fixtures" / "panst3r"
+FIXTURE = Path(__file__).parents[1] / "fixtures" / "panst3r"
 SCENES = ("land6", "mixed6")
 CLASSES = ["wall", "floor", "ceiling", "table", "chair", "door", "window", "bed", "sofa", "cabinet"]
 # view of the k-th official call of forward_dino / _upscaler_wrapper / inference_decoder_render
@@ -62,7 +62,7 @@ def fixture_model(portrait: str = "official"):
 
     from pano3d.convert.panst3r import convert_checkpoint
     from pano3d.convert.safe_load import load_checkpoint
-    from pano3d.heads.panst3r.model import PanSt3R
+    from pano3d.panst3r.model import PanSt3R
 
     embeddings = scene("land6")["trace"]["TextEncoder/0/out"]
     with tempfile.TemporaryDirectory() as tmp:

@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pano3d.heads.panst3r.config import Dinov2Config
+from pano3d.panst3r.config import Dinov2Config
 
 # transformers 5.x attention names -> 4.x names (the ones this module uses)
 _V5_TO_V4 = {

@@ -11,16 +11,15 @@ from pathlib import Path
 
 import torch
 
-from pano3d.heads.panst3r.config import PanSt3RConfig
-from pano3d.heads.panst3r.dinov2 import IMAGENET_MEAN, IMAGENET_STD
-from pano3d.heads.panst3r.model import ARCHITECTURE, PanSt3R
+from pano3d.backbones.io import load_backbone_folder, load_state_strict
+from pano3d.config import from_dict
+from pano3d.panst3r.config import PanSt3RConfig
+from pano3d.panst3r.dinov2 import IMAGENET_MEAN, IMAGENET_STD
+from pano3d.panst3r.model import ARCHITECTURE, PanSt3R
 
 
 def load_panst3r(path: str | Path, device: str | torch.device = "cpu") -> PanSt3R:
     """Build a `PanSt3R` from a model folder (UserError for a malformed folder or mismatched keys)."""
-    from pano3d.backbones.io import load_backbone_folder, load_state_strict
-    from pano3d.config import from_dict
-
     _, config_dict, state = load_backbone_folder(path, expected_architecture=ARCHITECTURE)
     state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
     config = from_dict(PanSt3RConfig, config_dict, prefix="config")

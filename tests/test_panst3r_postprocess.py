@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from pano3d.heads.panst3r.postprocess import _probabilities, panoptic_postprocess, qubo_weights, solve_qubo
-from panst3r_support import FIXTURE, SCENES, scene
+from pano3d.panst3r.postprocess import _probabilities, panoptic_postprocess, qubo_weights, solve_qubo
+from support.panst3r_support import FIXTURE, SCENES, scene
 
 QUBO_SEED = 1004  # the fixture's np.random.seed before the official call
 CALLS = {

@@ -7,9 +7,9 @@ import functools
 import pytest
 import torch
 
-from pano3d.heads.panst3r.config import panst3r_preset
-from pano3d.heads.panst3r.model import PanSt3R
-from panst3r_support import CALL_VIEWS, SCENES, fixture_model, rel_err, scene, scene_images
+from pano3d.panst3r.config import panst3r_preset
+from pano3d.panst3r.model import PanSt3R
+from support.panst3r_support import CALL_VIEWS, SCENES, fixture_model, rel_err, scene, scene_images
 
 TOL = 1e-4
 
@@ -109,7 +109,7 @@ def test_official_parameter_counts(version, total, decoder):
 
 def test_loftup_shapes_portrait_native():
     """v2 (no fixture): LoftUp mask features come back in the native layout for a portrait view."""
-    from pano3d.heads.panst3r.loftup import LoftUpUpscaler
+    from pano3d.panst3r.loftup import LoftUpUpscaler
 
     torch.manual_seed(0)
     up = LoftUpUpscaler(input_dim=24, dim=16, n_freqs=4, num_heads=2).eval()
@@ -124,15 +124,15 @@ def test_tiny_v2_folder_round_trip_and_portrait_layout(tmp_path):
     are native in both portrait modes."""
     from pano3d.backbones.io import save_backbone_folder
     from pano3d.backbones.online.config import online_preset
-    from pano3d.heads.panst3r.config import (
+    from pano3d.panst3r.config import (
         Dinov2Config,
         InputMixerConfig,
         PanopticDecoderConfig,
         PanSt3RConfig,
         UpscalerConfig,
     )
-    from pano3d.heads.panst3r.io import load_panst3r
-    from pano3d.heads.panst3r.model import ARCHITECTURE
+    from pano3d.panst3r.io import load_panst3r
+    from pano3d.panst3r.model import ARCHITECTURE
 
     decoder = PanopticDecoderConfig(
         input_mixer=InputMixerConfig(32, 2, 1, 2), upscaler=UpscalerConfig(kind="loftup", dim=16, n_freqs=4),

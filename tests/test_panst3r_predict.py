@@ -12,12 +12,12 @@ from PIL import Image
 
 from pano3d.cli.main import main
 from pano3d.data.synth.generate import generate_scene
-from pano3d.heads.panst3r.io import load_panst3r
-from pano3d.heads.panst3r.predict import predict_panst3r
 from pano3d.inference.inputs import InputFrames
+from pano3d.inference.panst3r import predict_panst3r
 from pano3d.inference.prediction import Prediction
 from pano3d.inference.predictor import PredictOptions
-from panst3r_support import CLASSES, FIXTURE, dinov2_config_folder, rel_err, scene, siglip_folder
+from pano3d.panst3r.io import load_panst3r
+from support.panst3r_support import CLASSES, FIXTURE, dinov2_config_folder, rel_err, scene, siglip_folder
 
 
 @pytest.fixture(scope="module")

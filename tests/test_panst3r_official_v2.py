@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from pano3d.heads.panst3r.config import InputMixerConfig
-from pano3d.heads.panst3r.decoder import InputMixer
-from pano3d.heads.panst3r.loftup import LoftUpUpscaler
+from pano3d.panst3r.config import InputMixerConfig
+from pano3d.panst3r.decoder import InputMixer
+from pano3d.panst3r.loftup import LoftUpUpscaler
 
 SRC = Path(os.environ.get("PANO3D_OFFICIAL_SRC", "/nonexistent"))
 pytestmark = pytest.mark.skipif(

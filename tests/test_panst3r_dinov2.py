@@ -7,9 +7,9 @@ import json
 import pytest
 import torch
 
-from pano3d.heads.panst3r.config import Dinov2Config
-from pano3d.heads.panst3r.dinov2 import Dinov2Model, canonical_dinov2_keys
-from panst3r_support import FIXTURE
+from pano3d.panst3r.config import Dinov2Config
+from pano3d.panst3r.dinov2 import Dinov2Model, canonical_dinov2_keys
+from support.panst3r_support import FIXTURE
 
 
 def _tiny() -> Dinov2Config:

@@ -23,10 +23,10 @@ from torch import nn
 
 from pano3d.backbones.online.head import postprocess_raw
 from pano3d.backbones.online.offline import encode_views, linspace_keyframes
-from pano3d.heads.panst3r.inference import build_memory, render_view, stack_order
-from pano3d.heads.panst3r.model import PanSt3R
-from pano3d.heads.panst3r.predict import DEFAULT_RESOLUTION, text_encoder_spec
-from pano3d.heads.panst3r.text import TEMPLATES
+from pano3d.inference.panst3r import DEFAULT_RESOLUTION, text_encoder_spec
+from pano3d.panst3r.inference import build_memory, render_view, stack_order
+from pano3d.panst3r.model import PanSt3R
+from pano3d.text.panst3r_tower import TEMPLATES
 
 
 @dataclass

@@ -9,7 +9,7 @@ State dict: `backbone.encoder.*` / `backbone.decoder.*` (official `must3r_encode
 `panoptic_decoder.*` (official names), `class_embeddings` (C, lang_dim): the L2-normalised text
 embeddings of `config.class_names`.
 
-`predict` replays the official `forward_inference_multi_ar` (see `pano3d.heads.panst3r.inference`).
+`predict` replays the official `forward_inference_multi_ar` (see `pano3d.panst3r.inference`).
 """
 
 from __future__ import annotations
@@ -20,10 +20,11 @@ import torch
 from torch import nn
 
 from pano3d.backbones.online.model import OnlineBackbone
-from pano3d.heads.panst3r.config import PanSt3RConfig
-from pano3d.heads.panst3r.decoder import PanopticDecoder
-from pano3d.heads.panst3r.dinov2 import DinoBranch
-from pano3d.heads.panst3r.mask_transformer import sine_position_embedding
+from pano3d.panst3r.config import PanSt3RConfig
+from pano3d.panst3r.decoder import PanopticDecoder
+from pano3d.panst3r.dinov2 import DinoBranch
+from pano3d.panst3r.inference import predict_multi_view
+from pano3d.panst3r.mask_transformer import sine_position_embedding
 
 ARCHITECTURE = "panst3r"
 
@@ -89,7 +90,5 @@ class PanSt3R(nn.Module):
 
         num_keyframes: default `config.num_keyframes`; class_embeddings (C, lang_dim), default the
         stored ones; trace: optional dict filled with intermediates (parity tests)."""
-        from pano3d.heads.panst3r.inference import predict_multi_view
-
         embeddings = self.class_embeddings if class_embeddings is None else class_embeddings
         return predict_multi_view(self, images, num_keyframes or self.config.num_keyframes, embeddings, trace)

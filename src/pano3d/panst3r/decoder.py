@@ -6,7 +6,7 @@ blocks with 2-D RoPE100 on the MUSt3R token positions (LayerNorm eps 1e-5) and a
 
 State-dict keys equal the official `PanopticDecoder`'s: `input_mixer.{in_proj,mixer_blk.{i},
 mixer_norm}.*`, `upscaler.*`, `mask_transformer.*` (no text-encoder keys: class embeddings are
-given, see `pano3d.heads.panst3r.text`).
+given, see `pano3d.text.panst3r_tower`).
 """
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from pano3d.heads.panst3r.config import InputMixerConfig, PanopticDecoderConfig
-from pano3d.heads.panst3r.loftup import LoftUpUpscaler
-from pano3d.heads.panst3r.mask_transformer import MaskTransformer
-from pano3d.heads.panst3r.pixel_shuffle import PixelShuffleUpscaler
 from pano3d.layers.rope2d import RoPE2D
 from pano3d.layers.transformer_block import TransformerBlock
+from pano3d.panst3r.config import InputMixerConfig, PanopticDecoderConfig
+from pano3d.panst3r.loftup import LoftUpUpscaler
+from pano3d.panst3r.mask_transformer import MaskTransformer
+from pano3d.panst3r.pixel_shuffle import PixelShuffleUpscaler
 
 
 class InputMixer(nn.Module):

@@ -14,25 +14,33 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
 from pano3d.backbones.online.head import postprocess_raw
+from pano3d.classes import load_class_set
 from pano3d.errors import UserError
-from pano3d.heads.panst3r.model import PanSt3R
-from pano3d.heads.panst3r.postprocess import panoptic_postprocess
-from pano3d.heads.panst3r.text import TEMPLATES
+from pano3d.inference.inputs import InputFrames
+from pano3d.inference.predictor import cameras_from_geometry
+from pano3d.inference.resize import online_target_size, prepare_frames
+from pano3d.panst3r.model import PanSt3R
+from pano3d.panst3r.postprocess import panoptic_postprocess
+from pano3d.prediction import Prediction, Segment, resolve_min_confidence
+from pano3d.prediction.segments import segment_geometry
+from pano3d.text.cache import embed_texts
+from pano3d.text.panst3r_tower import TEMPLATES
 
 DEFAULT_RESOLUTION = 512
 
 
-def target_size(height: int, width: int, resolution: int, patch: int) -> tuple[int, int]:
-    """512: the MUSt3R 512 family (`online_target_size`); other values keep the frame's aspect ratio
-    with the long side `resolution` and both sides multiples of `patch` (PanSt3R is not square)."""
-    from pano3d.inference.resize import online_target_size
-
+def target_size(height: int, width: int, resolution: int, patch: int, crop: bool = False) -> tuple[int, int]:
+    """512: the MUSt3R 512 family (`online_target_size`; `crop` gives its centre-cropped official
+    shapes); other values keep the frame's aspect ratio with the long side `resolution` and both
+    sides multiples of `patch` (PanSt3R is not square)."""
     if resolution == 512:
-        return online_target_size(height, width, resolution, patch)
+        return online_target_size(height, width, resolution, patch, crop)
     online_target_size(height, width, resolution, patch)  # range check
     long_side = max(patch, round(resolution / patch) * patch)
     short_side = max(patch, round(min(height, width) / max(height, width) * long_side / patch) * patch)
@@ -47,9 +55,6 @@ def text_encoder_spec(model: PanSt3R) -> str:
 
 def swap_classes(model: PanSt3R, spec: str) -> tuple[list[str], torch.Tensor]:
     """A class set name or file -> (names, embeddings) from the model's text tower."""
-    from pano3d.classes import load_class_set
-    from pano3d.text.cache import embed_texts
-
     encoder = text_encoder_spec(model)
     if not encoder:
         raise UserError(
@@ -76,12 +81,6 @@ def query_data(model: PanSt3R, queries: torch.Tensor, logits: torch.Tensor) -> d
 @torch.no_grad()
 def predict_panst3r(model: PanSt3R, frames, options, method: str | None = None, seed: int = 0):
     """frames: `InputFrames` (or a list of (H, W, 3) uint8) -> `Prediction`. options: `PredictOptions`."""
-    from pano3d.inference.inputs import InputFrames
-    from pano3d.inference.postprocess import segment_geometry, with_model_min_confidence
-    from pano3d.inference.prediction import Prediction, Segment
-    from pano3d.inference.predictor import cameras_from_geometry
-    from pano3d.inference.resize import prepare_frames
-
     if isinstance(frames, InputFrames):
         images, names, notes = frames.images, list(frames.names), list(frames.notes)
     else:
@@ -99,8 +98,9 @@ def predict_panst3r(model: PanSt3R, frames, options, method: str | None = None, 
             "or pass --classes (needs the text encoder folder)"
         )
     resolution = options.resolution or DEFAULT_RESOLUTION
-    size = target_size(*images[0].shape[:2], resolution, model.config.backbone.patch_size)
-    resized, _, resize_notes = prepare_frames(images, size)
+    crop = bool(getattr(options, "crop", False))
+    size = target_size(*images[0].shape[:2], resolution, model.config.backbone.patch_size, crop)
+    resized, _, resize_notes = prepare_frames(images, size, crop)
     notes += resize_notes
     tensor = torch.from_numpy(resized).permute(0, 3, 1, 2).float().div(255.0).mul(2.0).sub(1.0)
     keyframes = min(options.keyframes, len(resized))
@@ -135,7 +135,8 @@ def predict_panst3r(model: PanSt3R, frames, options, method: str | None = None, 
         )  # fmt: skip
     points = geometry["points"].numpy()
     confidence = geometry["conf"].numpy()
-    config = with_model_min_confidence(options.postprocess, model=None)
+    threshold = resolve_min_confidence(options.postprocess.min_confidence)
+    config = replace(options.postprocess, min_confidence=threshold)
     valid = confidence >= config.min_confidence
     segments = segment_geometry(segments, instance[valid], points[valid])
     mask_logits = torch.stack(masks, dim=1).to(torch.float16).numpy()

@@ -21,8 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pano3d.heads.panst3r.pixel_shuffle import _grid
 from pano3d.layers.mlp import Mlp
+from pano3d.panst3r.pixel_shuffle import _grid
 
 
 def _min_max_scale(x: torch.Tensor) -> torch.Tensor:

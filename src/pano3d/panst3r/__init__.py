@@ -6,9 +6,9 @@ and the official post-processing. See docs/panst3r.md.
     out = model.predict(images, num_keyframes=4)
 """
 
-from pano3d.heads.panst3r.config import PanSt3RConfig, panst3r_preset
-from pano3d.heads.panst3r.io import load_panst3r
-from pano3d.heads.panst3r.model import PanSt3R
-from pano3d.heads.panst3r.postprocess import panoptic_postprocess
+from pano3d.panst3r.config import PanSt3RConfig, panst3r_preset
+from pano3d.panst3r.io import load_panst3r
+from pano3d.panst3r.model import PanSt3R
+from pano3d.panst3r.postprocess import panoptic_postprocess
 
 __all__ = ["PanSt3R", "PanSt3RConfig", "load_panst3r", "panoptic_postprocess", "panst3r_preset"]
