@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from pano3d.backbones.online.head import postprocess_raw
-from pano3d.backbones.online.offline import encode_views, linspace_keyframes
+from pano3d.backbones.online.offline import encode_views, official_keyframes
 from pano3d.inference.panst3r import DEFAULT_RESOLUTION, text_encoder_spec
 from pano3d.panst3r.inference import build_memory, render_view, stack_order
 from pano3d.panst3r.model import PanSt3R
@@ -86,7 +86,7 @@ class PanSt3RAdapter(nn.Module):
         views = list(images[0] * 2.0 - 1.0)
         encoded = encode_views(model.backbone, views, normalized=True, max_batch=1)
         sizes = [tuple(v.shape[-2:]) for v in views]
-        keyframes = linspace_keyframes(len(views), len(views))
+        keyframes = official_keyframes(len(views), len(views))
         memory = build_memory(model, encoded, sizes, keyframes)
         order = stack_order(sizes, keyframes)
         rendered = {v: render_view(model, memory, views[v], encoded[v]) for v in order}

@@ -24,7 +24,7 @@ import torch
 
 from pano3d.backbones.online.decoder import DecoderGroup
 from pano3d.backbones.online.memory import Memory
-from pano3d.backbones.online.offline import encode_views, group_by_size, linspace_keyframes, memory_batches
+from pano3d.backbones.online.offline import encode_views, group_by_size, memory_batches, official_keyframes
 
 
 @dataclass
@@ -91,7 +91,7 @@ def predict_multi_view(
         raise ValueError("no images")
     encoded = encode_views(model.backbone, list(images), normalized=True, max_batch=1)
     sizes = [tuple(im.shape[-2:]) for im in images]
-    keyframes = linspace_keyframes(n, num_keyframes)
+    keyframes = official_keyframes(n, num_keyframes)
     others = sorted(set(range(n)) - set(keyframes))
     memory = build_memory(model, encoded, sizes, keyframes)
 
