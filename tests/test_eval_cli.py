@@ -160,6 +160,29 @@ def test_single_protocol_frames_option_and_table(dataset, tmp_path, capsys):
     assert list(report["aggregate"]) == ["pq"] and report["aggregate"]["pq"]["pq"] == 1.0
 
 
+def test_report_names_the_reference_of_each_protocol_and_its_options(dataset, tmp_path, capsys):
+    out = tmp_path / "ref.json"
+    args = ["--data", str(dataset / "data" / "scene0"), "--pred", str(dataset / "pred"), "-o", str(out)]
+    assert main(["eval", *args, "--protocol", "iggt"]) == 0
+    printed = capsys.readouterr().out
+    assert "reference: lifuguan/IGGT_official @ bec6604eb197" in printed
+    report = json.loads(out.read_text())
+    assert report["references"]["iggt"]["code"][0]["commit"] == "bec6604eb1972d1e8da8cf8315f773d9a321a25b"
+    assert report["options"]["iggt"]["gt_percentile_cut"] == 99.0
+    assert report["options"]["iggt"]["nonfinite"] == "iggt"
+    assert "delta" in report["references"]["iggt"]["matches"]
+    assert 0.0 <= report["aggregate"]["iggt"]["depth_delta_125"] <= 100.0
+    assert report["aggregate"]["iggt"]["matched_scene_miou"] == 1.0  # perfect instances in scene0
+    flags = ["--gt-percentile-cut", "0", "--depth-nonfinite", "strict", "--pq-float32", "--pq-void-as-class"]
+    assert main(["eval", *args, "--quiet", *flags]) == 0
+    report = json.loads(out.read_text())
+    assert report["options"]["iggt"]["gt_percentile_cut"] is None
+    assert report["options"]["pq"] == {"robust": 0.005, "float32_areas": True, "pred_void_as_stuff": True}
+    assert "strict" in report["references"]["iggt"]["differs"]
+    assert "class 0" in report["references"]["pq"]["differs"]
+    assert report["references"]["pq"]["code"][0]["commit"].startswith("b8ad4f59")
+
+
 def _error(args, capsys):
     assert main(["eval", "--quiet", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -69,3 +69,58 @@ def test_property_bounds_and_scale_invariance(seed, scale):
     assert 0.0 <= a.inlier_103 <= 100.0 and a.abs_rel >= 0.0
     # median scaling removes a global scale (clipping cannot act: scaled values stay within [0.2, 10])
     assert a.abs_rel == pytest.approx(b.abs_rel, rel=1e-6)
+
+
+def test_percentile_cut_is_over_the_whole_map_as_iggt():
+    """IGGT's threshold_depth_map: nanpercentile of the whole map, invalid zeros (and negatives) included."""
+    gt = np.concatenate([np.zeros(500), np.arange(1.0, 501.0)]).reshape(1, 20, 50)
+    gt[0, 0, :3] = np.nan  # nanpercentile ignores NaN
+    pred = np.random.default_rng(3).uniform(1, 500, gt.shape)
+    manual = gt.copy()
+    manual[manual > np.nanpercentile(gt, 99)] = 0.0  # 10 pixels go (1 % of 1000)
+    assert (manual > 0).sum() == 490
+    expected = per_view_depth_metrics(manual, pred)
+    got = per_view_depth_metrics(gt, pred, gt_percentile_cut=99)
+    assert got.abs_rel == expected.abs_rel and got.scales[0] == expected.scales[0]
+    valid_only = per_view_depth_metrics(gt, pred, gt_percentile_cut=99, percentile_over="valid")
+    assert valid_only.abs_rel != got.abs_rel  # the valid-pixel percentile cuts only ~5 pixels
+    # a threshold <= 0 (mostly invalid map) cuts nothing, as IGGT
+    sparse = np.zeros((1, 20, 50))
+    sparse[0, 0, 0] = 2.0
+    assert per_view_depth_metrics(sparse, np.ones_like(sparse), 99).abs_rel == pytest.approx(0.0)
+
+
+def test_nan_prediction_follows_iggt_by_default_and_strict_on_request():
+    gt = np.array([[[1.0, 2.0, 4.0, 8.0]]])
+    pred = np.array([[[2.0, 4.0, np.nan, 16.0]]])
+    iggt = per_view_depth_metrics(gt, pred)
+    # IGGT: median(pred) is NaN -> scale 1; the NaN pixel adds 0 to AbsRel, is an outlier, skipped by delta
+    assert iggt.scales[0] == 1.0
+    assert iggt.abs_rel == pytest.approx(100.0 * 3 / 4)
+    assert iggt.inlier_103 == 0.0 and iggt.delta_125 == 0.0
+    strict = per_view_depth_metrics(gt, pred, nonfinite="strict")
+    # strict: scale = median(gt) / median(finite pred) = 3 / 4; NaN -> 0 -> clipped to 0.1
+    assert strict.scales[0] == pytest.approx(0.75)
+    assert strict.abs_rel == pytest.approx(100.0 * (0.5 + 0.5 + 3.9 / 4 + 0.5) / 4)
+
+
+def test_infinite_gt_is_valid_for_iggt_and_invalid_when_strict():
+    gt = np.array([[[1.0, 1.0, np.inf]]])
+    pred = np.ones_like(gt)
+    iggt = per_view_depth_metrics(gt, pred)
+    assert iggt.abs_rel == 0.0  # |1 - inf| / inf is NaN -> 0
+    assert iggt.inlier_103 == pytest.approx(100.0 * 2 / 3) and iggt.delta_125 == 100.0
+    strict = per_view_depth_metrics(gt, pred, nonfinite="strict")
+    assert strict.abs_rel == 0.0 and strict.inlier_103 == 100.0
+    with pytest.raises(ValueError, match="nonfinite"):
+        per_view_depth_metrics(gt, pred, nonfinite="other")
+
+
+def test_delta_125_hand_computed_and_empty_frame_scale_is_nan():
+    gt = np.array([[[1.0, 1.0, 1.0, 1.0]], [[0.0, 0.0, 0.0, 0.0]]])
+    pred = np.array([[[1.0, 1.0, 1.2, 2.0]], [[1.0, 1.0, 1.0, 1.0]]])  # median scale 1/1.1
+    result = per_view_depth_metrics(gt, pred)
+    ratios = np.maximum(pred[0, 0] / 1.1, 1.1 / pred[0, 0])
+    assert result.per_frame_delta_125[0] == pytest.approx(100.0 * np.mean(ratios < 1.25))
+    assert math.isnan(result.per_frame_delta_125[1]) and math.isnan(result.scales[1])
+    assert result.delta_125 == result.per_frame_delta_125[0]

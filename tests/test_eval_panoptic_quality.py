@@ -85,3 +85,39 @@ def test_property_bounds(seed):
     for value in (result.pq, result.sq, result.rq):
         assert 0.0 <= value <= 1.0
     assert result.pq <= min(result.sq, result.rq) + 1e-12
+
+
+def test_predicted_void_as_a_stuff_class_adds_a_false_positive_class():
+    """panoptic-lifting's class 0 is stuff: a predicted void region is an FP segment and a class with PQ 0."""
+    semantic, instance = _scene(ignore_fraction=0.0)
+    pred = semantic.copy()
+    pred[:, 15:17] = -1  # part of the floor predicted as "no class" (8 % of the pixels)
+    ours = scene_panoptic_quality(semantic, instance, pred, instance, THINGS, STUFF)
+    assert -1 not in ours.per_class
+    reference = scene_panoptic_quality(
+        semantic, instance, pred, instance, THINGS, STUFF, pred_void_as_stuff=True
+    )
+    assert reference.per_class[-1] == {"pq": 0.0, "sq": 0.0, "rq": 0.0, "tp": 0, "fp": 1, "fn": 0}
+    # ours: predicted void leaves the floor's union, floor IoU 180 / 180; reference: 180 / 300, plus a class
+    # with PQ 0 in the mean
+    assert ours.pq == 1.0
+    assert reference.per_class[1]["pq"] == pytest.approx(0.6)
+    assert reference.pq == pytest.approx((3 + 0.6 + 0) / 5)
+    with pytest.raises(ValueError, match="pred_void_label"):
+        scene_panoptic_quality(semantic, instance, pred, instance, THINGS, STUFF, pred_void_as_stuff=True,
+                               pred_void_label=0)  # fmt: skip
+
+
+def test_float32_areas_round_each_segment_iou_to_float32():
+    semantic, instance = _scene(seed=4)
+    pred_instance = instance.copy()
+    pred_instance[:, 2, 2:5] = 0  # thing 1 loses 9 of 75 pixels: IoU 66/75 (not a float32 number)
+    pred_semantic = np.where((pred_instance == 0) & (instance == 1), 1, semantic)
+    exact = scene_panoptic_quality(semantic, instance, pred_semantic, pred_instance, THINGS, STUFF)
+    stock = scene_panoptic_quality(semantic, instance, pred_semantic, pred_instance, THINGS, STUFF,
+                                   float32_areas=True)  # fmt: skip
+    assert stock.per_class[2]["sq"] != exact.per_class[2]["sq"]
+    assert abs(stock.pq - exact.pq) < 1e-6
+    for c, values in exact.per_class.items():
+        for key in ("tp", "fp", "fn"):
+            assert stock.per_class[c][key] == values[key]

@@ -104,3 +104,17 @@ def test_property_bounds_perfect_and_counts(num_classes, seed):
     forward = semantic_metrics(confusion_matrix(both[0], both[1], ids), names).iou
     backward = semantic_metrics(confusion_matrix(both[1], both[0], ids), names).iou
     np.testing.assert_allclose(forward, backward)
+
+
+def test_panoptic_lifting_folder_miou_drops_rare_classes_and_unpredicted_pixels():
+    from pano3d.eval.semantic import folder_miou_panoptic_lifting
+
+    gt = np.array([1] * 500 + [2] * 498 + [3] * 2)
+    pred = gt.copy()
+    pred[:100] = -1  # no prediction: dropped by the folder code, FN for ours
+    pred[500:502] = 3  # two class-2 pixels predicted as class 3 (rare in GT and prediction: 4 / 900)
+    miou, iou = folder_miou_panoptic_lifting(gt, pred, (1, 2, 3))
+    assert np.isnan(iou[2]) and iou[0] == 1.0 and iou[1] == pytest.approx(496 / 498)
+    assert miou == pytest.approx((1.0 + 496 / 498) / 2)
+    ours = evaluate_labels(gt, pred, (1, 2, 3), ("a", "b", "c"))
+    assert ours.iou[0] == pytest.approx(400 / 500) and ours.iou[2] == pytest.approx(2 / 4)

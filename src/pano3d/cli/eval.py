@@ -57,8 +57,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--min-confidence", type=float, default=None, help="IGGT: drop predicted points below"
     )
     parser.add_argument("--no-align", action="store_true", help="IGGT: skip the Sim(3) alignment")
+    add_reference_arguments(parser)
     parser.add_argument("-o", "--output", type=Path, help="write the results as JSON")
     parser.add_argument("--quiet", action="store_true", help="no table and no progress bar")
+
+
+def add_reference_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options that select the reference behaviour or our deviation (docs/evaluation.md, table)."""
+    parser.add_argument("--gt-percentile-cut", type=float, default=99.0,
+                        help="IGGT: drop GT above its own q-th percentile (IGGT's loader: 99; <= 0: no cut)")
+    parser.add_argument("--percentile-over", choices=("map", "valid"), default="map",
+                        help="IGGT cut: percentile of the whole map, zeros included (IGGT), or valid pixels")
+    parser.add_argument("--depth-nonfinite", choices=("iggt", "strict"), default="iggt",
+                        help="IGGT: NaN / inf depth rules of IGGT, or strict (NaN prediction = error)")
+    parser.add_argument("--pq-float32", action="store_true",
+                        help="PQ: float32 area division as a stock panoptic-lifting run")
+    parser.add_argument("--pq-void-as-class", action="store_true",
+                        help="PQ: predicted void is a stuff class (panoptic-lifting's predicted class 0)")
+
+
+def _reference_options(args: argparse.Namespace):
+    """(IGGT depth keyword arguments, PqOptions) from `add_reference_arguments`."""
+    from pano3d.eval.protocols import PqOptions
+
+    cut = args.gt_percentile_cut if args.gt_percentile_cut > 0 else None
+    depth = {"gt_percentile_cut": cut, "percentile_over": args.percentile_over,
+             "nonfinite": args.depth_nonfinite}  # fmt: skip
+    return depth, PqOptions(float32_areas=args.pq_float32, pred_void_as_stuff=args.pq_void_as_class)
 
 
 def _parse_shard(text: str | None) -> tuple[int, int] | None:
@@ -147,8 +172,9 @@ def _run_protocols(args: argparse.Namespace) -> int:
         scenes = scenes[shard[0] :: shard[1]]
     model_predict = _model_predictions(args.model) if args.model else None
     unite_opts = P.UniteOptions(min_region_size=args.min_region_size)
+    depth_opts, pq_opts = _reference_options(args)
     iggt_opts = P.IggtOptions(
-        voxel_size=args.voxel_size, min_confidence=args.min_confidence, align=not args.no_align
+        voxel_size=args.voxel_size, min_confidence=args.min_confidence, align=not args.no_align, **depth_opts
     )
     classes = None
     scene_stats: dict[str, dict] = {}
@@ -177,12 +203,12 @@ def _run_protocols(args: argparse.Namespace) -> int:
                 elif protocol == "iggt":
                     stats["iggt"] = P.iggt_scene(gt_sub, pred_sub, iggt_opts)
                 else:
-                    stats["pq"] = P.pq_scene(gt_sub, pred_sub)
+                    stats["pq"] = P.pq_scene(gt_sub, pred_sub, pq_opts)
             except ValueError as exc:
                 raise UserError(f"scene {gt.name}, protocol {protocol}: {exc}") from None
         scene_stats[gt.name] = stats
     options = {"frames": args.frames, "frame_count": args.frame_count}
-    options.update(unite=vars(unite_opts), iggt=vars(iggt_opts))
+    options.update(unite=vars(unite_opts), iggt=vars(iggt_opts), pq=vars(pq_opts))
     report = build_report(scene_stats, protocols, classes or {}, options)
     if shard:
         report["shard"] = {"index": shard[0], "count": shard[1]}

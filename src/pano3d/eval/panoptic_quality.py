@@ -14,6 +14,14 @@ All pixels of all frames of one scene form one set, so instance ids must be cons
 5. Per class: PQ = sum IoU / (TP + FP/2 + FN/2), SQ = sum IoU / TP, RQ = TP / (TP + FP/2 + FN/2), each 0 when
    its denominator is 0; PQ / SQ / RQ = mean over the remaining classes (NaN if none remain).
 Across scenes we report the plain mean of per-scene values (scenes sorted by name, so shards merge exactly).
+
+Reference variants (both off by default; docs/evaluation.md):
+* `float32_areas=True`: panoptic-lifting divides its int64 areas with torch's default dtype, float32, so every
+  segment IoU, the void ratios and the 0.5 % fractions are float32 (PQ off by ~1e-8 from the exact value);
+  this reproduces a stock run. Off: float64 (panoptic-lifting's value under float64 default dtype).
+* `pred_void_as_stuff=True`: panoptic-lifting's `get_thing_semantics()` marks class 0 as stuff, so a predicted
+  0 is a stuff class of its own (an extra segment, usually an FP, and an extra class with PQ 0). With this
+  flag predicted `pred_void_label` pixels are such a class; off, they are void (our convention).
 """
 
 from __future__ import annotations
@@ -36,11 +44,19 @@ class PanopticResult:
     per_class: dict[int, dict[str, float]]
 
 
-def _robust_drop(labels: np.ndarray, robust: float) -> set[int]:
+def _ratio(num, den, float32: bool) -> np.ndarray:
+    """num / den in float64, or as torch's float32 true division of int64 tensors."""
+    if float32:
+        return np.asarray(num, np.float32) / np.asarray(den, np.float32)
+    return np.asarray(num, np.float64) / np.asarray(den, np.float64)
+
+
+def _robust_drop(labels: np.ndarray, robust: float, float32: bool = False) -> set[int]:
     if labels.size == 0:
         return set()
     values, counts = np.unique(labels, return_counts=True)
-    return set(values[counts / counts.sum() < robust].tolist())
+    limit = np.float32(robust) if float32 else robust
+    return set(values[_ratio(counts, counts.sum(), float32) < limit].tolist())
 
 
 def _mean(values: list[float]) -> float:
@@ -56,8 +72,12 @@ def scene_panoptic_quality(
     stuff_classes: Iterable[int],
     gt_ignore_label: int = -1,
     robust: float = 0.005,
+    float32_areas: bool = False,
+    pred_void_as_stuff: bool = False,
+    pred_void_label: int = -1,
 ) -> PanopticResult:
-    """PQ of one scene. All four arrays have the same shape, e.g. (N, H, W); instance ids >= 0."""
+    """PQ of one scene. All four arrays have the same shape, e.g. (N, H, W); instance ids >= 0.
+    Reference variants (`float32_areas`, `pred_void_as_stuff`): module docstring."""
     gt_sem = np.asarray(gt_semantic, np.int64).reshape(-1)
     gt_ins = np.asarray(gt_instance, np.int64).reshape(-1)
     pr_sem = np.asarray(pred_semantic, np.int64).reshape(-1)
@@ -69,8 +89,12 @@ def scene_panoptic_quality(
     things, stuff = set(int(c) for c in thing_classes), set(int(c) for c in stuff_classes)
     if things & stuff:
         raise ValueError("thing and stuff classes must be disjoint")
+    if pred_void_as_stuff:
+        if pred_void_label in things | stuff:
+            raise ValueError(f"pred_void_label {pred_void_label} is a class id")
+        stuff.add(pred_void_label)
     present = set(np.unique(gt_sem).tolist()) | set(np.unique(pr_sem).tolist())
-    dropped = _robust_drop(pr_sem, robust) | _robust_drop(gt_sem, robust)
+    dropped = _robust_drop(pr_sem, robust, float32_areas) | _robust_drop(gt_sem, robust, float32_areas)
     things = {c for c in things if c in present and c not in dropped}
     stuff = {c for c in stuff if c in present and c not in dropped}
     classes = sorted(things) + sorted(stuff)
@@ -116,9 +140,10 @@ def scene_panoptic_quality(
     candidate = (gt_segments[pair_gt] != void_key) & (pr_class[pair_pr] == gt_class[pair_gt])
     union = (
         pr_area[pair_pr] - pr_on_void[pair_pr] + gt_area[pair_gt] - gt_under_void[pair_gt] - pair_area
-    ).astype(np.float64)
+    )
     with np.errstate(divide="ignore", invalid="ignore"):
-        iou = np.where(union > 0, pair_area / np.where(union > 0, union, 1), 0.0)
+        iou = np.where(union > 0, _ratio(pair_area, np.where(union > 0, union, 1), float32_areas), 0.0)
+    iou = iou.astype(np.float64)  # a float32 IoU is added exactly to the float64 sums, as in the reference
     matched = candidate & (iou > 0.5)
     gt_matched = np.zeros(len(gt_segments), bool)
     pr_matched = np.zeros(len(pr_segments), bool)
@@ -129,10 +154,10 @@ def scene_panoptic_quality(
         iou_sum[ci] += iou[pair]
         tp[ci] += 1
     for g in np.flatnonzero(~gt_matched & (gt_segments != void_key)):
-        if gt_under_void[g] / gt_area[g] <= 0.5:
+        if _ratio(gt_under_void[g], gt_area[g], float32_areas) <= 0.5:
             fn[class_index[int(gt_class[g])]] += 1
     for p in np.flatnonzero(~pr_matched & (pr_segments != void_key)):
-        if pr_on_void[p] / pr_area[p] <= 0.5:
+        if _ratio(pr_on_void[p], pr_area[p], float32_areas) <= 0.5:
             fp[class_index[int(pr_class[p])]] += 1
 
     denom = tp + 0.5 * fp + 0.5 * fn

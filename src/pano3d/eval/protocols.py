@@ -15,10 +15,12 @@ UNITE mesh protocol (GT depth and poses; semantics independent of predicted geom
    vertex goes to the query with the highest interpolated mask probability if it is >= `mask_threshold`
    (winner takes all); each query's vertices form its mask, scored by its query score -> class-agnostic
    AP / AP50 / AP25 with the ScanNet AP code (and class-aware AP when query classes are given).
-IGGT protocol: per-view depth (per-frame median scale) and MVD (one scale per sequence), 2D mIoU / mAcc,
-and voxel 3D mIoU of the predicted points after Sim(3) (Umeyama) alignment to the GT-depth points at the
-same pixels.
-PQ: scene panoptic quality over all frames (panoptic-lifting rules, `panoptic_quality.py`).
+IGGT protocol: per-view depth (per-frame median scale) and MVD (one scale per sequence) with IGGT's GT
+cut (99th percentile of the whole map) and non-finite rules by default (`pano3d.eval.depth`), 2D mIoU / mAcc,
+matched-instance mIoU / mAcc (`pano3d.eval.matched_instances`), and voxel 3D mIoU of the predicted points
+after Sim(3) (Umeyama) alignment to the GT-depth points at the same pixels.
+PQ: scene panoptic quality over all frames (panoptic-lifting rules, `panoptic_quality.py`; `PqOptions` selects
+its float32 / predicted-class-0 variants).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from scipy.spatial import cKDTree
 
 from pano3d.eval.depth import multi_view_depth_metrics, per_view_depth_metrics
 from pano3d.eval.instance_ap import InstanceEvalSpec, match_scene
+from pano3d.eval.matched_instances import matched_instances, per_frame_matched_instances
 from pano3d.eval.panoptic_quality import scene_panoptic_quality
 from pano3d.eval.scene import (
     SceneGroundTruth,
@@ -64,7 +67,16 @@ class IggtOptions:
     min_points_per_voxel: int = 1
     align: bool = True
     max_align_points: int = 200_000
-    gt_percentile_cut: float | None = None
+    gt_percentile_cut: float | None = 99.0  # IGGT's demo loader; None = no cut
+    percentile_over: str = "map"  # "map": IGGT (whole map, invalid zeros included); "valid": valid pixels
+    nonfinite: str = "iggt"  # "iggt": IGGT's NaN / inf rules; "strict": our deviation (eval/depth.py)
+
+
+@dataclass
+class PqOptions:
+    robust: float = 0.005
+    float32_areas: bool = False  # True: panoptic-lifting's stock float32 divisions
+    pred_void_as_stuff: bool = False  # True: predicted void is a stuff class (panoptic-lifting's class 0)
 
 
 def _lift_finite(depth: np.ndarray, intrinsics: np.ndarray, poses: np.ndarray) -> np.ndarray:
@@ -259,12 +271,23 @@ def iggt_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOptions | 
     opts = opts or IggtOptions()
     out: dict = {}
     if pred.depth is not None:
-        per_view = per_view_depth_metrics(gt.depth, pred.depth, opts.gt_percentile_cut)
-        mvd = multi_view_depth_metrics(gt.depth, pred.depth, opts.gt_percentile_cut)
+        depth_args = (opts.gt_percentile_cut, opts.percentile_over, opts.nonfinite)
+        per_view = per_view_depth_metrics(gt.depth, pred.depth, *depth_args)
+        mvd = multi_view_depth_metrics(gt.depth, pred.depth, *depth_args)
         out["depth_abs_rel"] = per_view.per_frame_abs_rel.tolist()
         out["depth_inlier_103"] = per_view.per_frame_inlier_103.tolist()
+        out["depth_delta_125"] = per_view.per_frame_delta_125.tolist()
         out["mvd_abs_rel"] = mvd.per_frame_abs_rel.tolist()
         out["mvd_inlier_103"] = mvd.per_frame_inlier_103.tolist()
+        out["mvd_delta_125"] = mvd.per_frame_delta_125.tolist()
+    panoptic = panoptic_pixels(gt, pred)
+    if panoptic is not None:
+        instance = _resize_to_gt(panoptic[1], gt)
+        frames = per_frame_matched_instances(gt.instance, instance)
+        out["matched_miou"] = [m.miou for m in frames]
+        out["matched_macc"] = [m.macc for m in frames]
+        scene = matched_instances(gt.instance, instance)
+        out["matched_scene"] = {"miou": scene.miou, "macc": scene.macc, "num_matches": scene.num_matches}
     semantic = pred.semantic_ids(gt.class_ids)
     if semantic is not None:
         out["confusion_2d"] = confusion_matrix(
@@ -314,17 +337,26 @@ def panoptic_from_queries(
     return semantic, instance
 
 
-def pq_scene(gt: SceneGroundTruth, pred: ScenePrediction, robust: float = 0.005) -> dict:
-    """Scene PQ / SQ / RQ (in [0, 1]) over all frames of the scene."""
+def panoptic_pixels(gt: SceneGroundTruth, pred: ScenePrediction) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per-pixel (semantic, instance) (N, h, w) of a prediction: its own maps, else from its queries."""
     if pred.instance is not None and pred.semantic_ids(gt.class_ids) is not None:
-        semantic, instance = pred.semantic_ids(gt.class_ids), np.asarray(pred.instance)
-    elif pred.mask_probs is not None and pred.query_scores is not None and pred.query_classes is not None:
-        semantic, instance = panoptic_from_queries(pred, gt.thing_ids)
-    else:
+        return pred.semantic_ids(gt.class_ids), np.asarray(pred.instance)
+    if pred.mask_probs is not None and pred.query_scores is not None and pred.query_classes is not None:
+        return panoptic_from_queries(pred, gt.thing_ids)
+    return None
+
+
+def pq_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: PqOptions | None = None) -> dict:
+    """Scene PQ / SQ / RQ (in [0, 1]) over all frames of the scene."""
+    opts = opts or PqOptions()
+    panoptic = panoptic_pixels(gt, pred)
+    if panoptic is None:
         raise ValueError("PQ needs panoptic (semantic + instance) predictions or query masks")
+    semantic, instance = panoptic
     result = scene_panoptic_quality(
         gt.semantic, gt.instance, _resize_to_gt(semantic, gt), _resize_to_gt(instance, gt),
-        gt.thing_ids, gt.stuff_ids, gt_ignore_label=-1, robust=robust,
+        gt.thing_ids, gt.stuff_ids, gt_ignore_label=-1, robust=opts.robust,
+        float32_areas=opts.float32_areas, pred_void_as_stuff=opts.pred_void_as_stuff,
     )  # fmt: skip
     return {"pq": result.pq, "sq": result.sq, "rq": result.rq, "pq_things": result.pq_things,
             "pq_stuff": result.pq_stuff}  # fmt: skip

@@ -23,6 +23,7 @@ import numpy as np
 
 from pano3d.errors import UserError
 from pano3d.eval.instance_ap import InstanceEvalSpec, InstanceMatchStats, summarize
+from pano3d.eval.reference import reference_lines, references_for
 from pano3d.eval.semantic import semantic_metrics
 from pano3d.eval.voxel import VoxelCounts
 from pano3d.utils.atomic import atomic_write_text
@@ -84,10 +85,16 @@ def unite_metrics(stats: list[dict], classes: dict) -> dict:
 def iggt_metrics(stats: list[dict], classes: dict) -> dict:
     names = tuple(classes["names"])
     out: dict[str, Any] = {}
-    for key in ("depth_abs_rel", "depth_inlier_103", "mvd_abs_rel", "mvd_inlier_103"):
+    per_frame_keys = ("depth_abs_rel", "depth_inlier_103", "depth_delta_125", "mvd_abs_rel", "mvd_inlier_103",
+                      "mvd_delta_125", "matched_miou", "matched_macc")  # fmt: skip
+    for key in per_frame_keys:
         per_scene = [_finite_mean(s[key]) for s in stats if key in s]
         if per_scene:
             out[key] = _finite_mean(per_scene)
+    scenes_matched = [s["matched_scene"] for s in stats if "matched_scene" in s]
+    if scenes_matched:
+        out["matched_scene_miou"] = _finite_mean([m["miou"] for m in scenes_matched])
+        out["matched_scene_macc"] = _finite_mean([m["macc"] for m in scenes_matched])
     with_2d = [s["confusion_2d"] for s in stats if "confusion_2d" in s]
     if with_2d:
         block = _semantic_block(sum(np.asarray(c, np.int64) for c in with_2d), names, "2d")
@@ -136,6 +143,7 @@ def build_report(scene_stats: dict[str, dict[str, dict]], protocols, classes: di
     return {
         "format": FORMAT,
         "protocols": list(protocols),
+        "references": references_for(protocols, options),
         "classes": classes,
         "options": options,
         "num_scenes": len(names),
@@ -202,8 +210,9 @@ def format_table(report: dict) -> str:
     """Human-readable summary: one row per scene and an aggregate row per protocol (values in %)."""
     columns = {
         "unite": [("miou3d", 100), ("macc3d", 100), ("ap", 100), ("ap50", 100), ("ap25", 100)],
-        "iggt": [("depth_abs_rel", 1), ("depth_inlier_103", 1), ("mvd_abs_rel", 1), ("mvd_inlier_103", 1),
-                 ("miou2d", 100), ("macc2d", 100), ("miou3d_voxel", 100)],
+        "iggt": [("depth_abs_rel", 1), ("depth_inlier_103", 1), ("depth_delta_125", 1), ("mvd_abs_rel", 1),
+                 ("mvd_inlier_103", 1), ("miou2d", 100), ("macc2d", 100), ("matched_miou", 100),
+                 ("matched_macc", 100), ("miou3d_voxel", 100)],
         "pq": [("pq", 100), ("sq", 100), ("rq", 100)],
     }  # fmt: skip
 
@@ -217,7 +226,7 @@ def format_table(report: dict) -> str:
         cols = columns[protocol]
         width = max([len("scene"), *(len(n) for n in report["scenes"])]) + 2
         header = f"{'scene':<{width}}" + "".join(f"{name:>{max(len(name), 6) + 2}}" for name, _ in cols)
-        lines += [f"[{protocol}]", header, "-" * len(header)]
+        lines += [f"[{protocol}]", *reference_lines(report, protocol), header, "-" * len(header)]
         rows = [(n, s["metrics"].get(protocol)) for n, s in report["scenes"].items()]
         rows.append(("ALL", report["aggregate"].get(protocol)))
         for name, metrics in rows:

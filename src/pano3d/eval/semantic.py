@@ -101,3 +101,32 @@ def evaluate_labels(
 ) -> SemanticResult:
     """One-call form: confusion of (gt, pred) then `semantic_metrics`."""
     return semantic_metrics(confusion_matrix(gt, pred, class_ids), class_names)
+
+
+def folder_miou_panoptic_lifting(
+    gt: np.ndarray, pred: np.ndarray, class_ids: Sequence[int], robust: float = 0.005
+) -> tuple[float, np.ndarray]:
+    """2D mIoU as panoptic-lifting's `calculate_iou_folders` (nihalsid/panoptic-lifting @ b8ad4f59) computes
+    it: pixels whose GT is not a class are dropped (its GT class 0), and so are pixels whose prediction is
+    not a class (written as a label outside its class range: `ConfusionMatrix` masks them) instead of
+    counting as FN; IoU_c = TP / (TP + FP + FN) (NaN if 0 / 0); a class covering < `robust` of the pooled
+    pixels in both GT and prediction is NaN; mIoU = nanmean. Returns (mIoU, per-class IoU (C,)).
+    gt, pred: label arrays of the same shape, e.g. (N, H, W)."""
+    gt_index = labels_to_index(np.asarray(gt).reshape(-1), class_ids)
+    pred_index = labels_to_index(np.asarray(pred).reshape(-1), class_ids)
+    if gt_index.shape != pred_index.shape:
+        raise ValueError(f"gt has {gt_index.size} labels, pred has {pred_index.size}")
+    keep = (gt_index >= 0) & (pred_index >= 0)
+    num_classes = len(class_ids)
+    confusion = np.bincount(
+        gt_index[keep] * num_classes + pred_index[keep], minlength=num_classes * num_classes
+    ).reshape(num_classes, num_classes)
+    tp = np.diagonal(confusion).astype(np.float64)
+    gt_count, pred_count = confusion.sum(axis=1), confusion.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = tp / (gt_count + pred_count - tp)
+        total = confusion.sum()
+        rare = (gt_count / total < robust) & (pred_count / total < robust)
+    iou[rare] = np.nan
+    miou = float(np.nanmean(iou)) if np.isfinite(iou).any() else float("nan")
+    return miou, iou
