@@ -99,6 +99,8 @@ def check_iggt_protocol(case: Case) -> None:
     raw = iggt_metrics([iggt_scene(gt, pred, IggtOptions(gt_percentile_cut=None))], classes)
     default = iggt_metrics([iggt_scene(gt, pred)], classes)
     case.expect("semantic2d.protocol.miou", raw["miou2d"])
+    folders = case.checks["semantic2d.miou_pl_folders"]["value"]
+    assert raw["miou2d_pl_folders"] == pytest.approx(folders, abs=EXACT)
     frames = case.checks["matched.per_frame_miou"]["value"]
     assert default["matched_miou"] == pytest.approx(np.mean(frames), abs=EXACT)
     case.expect("matched.scene_miou", default["matched_scene_miou"], EXACT)

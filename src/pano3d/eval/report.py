@@ -24,7 +24,7 @@ import numpy as np
 from pano3d.errors import UserError
 from pano3d.eval.instance_ap import InstanceEvalSpec, InstanceMatchStats, summarize
 from pano3d.eval.reference import reference_lines, references_for
-from pano3d.eval.semantic import semantic_metrics
+from pano3d.eval.semantic import folder_miou_from_confusion, semantic_metrics
 from pano3d.eval.voxel import VoxelCounts
 from pano3d.utils.atomic import atomic_write_text
 
@@ -97,8 +97,11 @@ def iggt_metrics(stats: list[dict], classes: dict) -> dict:
         out["matched_scene_macc"] = _finite_mean([m["macc"] for m in scenes_matched])
     with_2d = [s["confusion_2d"] for s in stats if "confusion_2d" in s]
     if with_2d:
-        block = _semantic_block(sum(np.asarray(c, np.int64) for c in with_2d), names, "2d")
+        confusion_2d = sum(np.asarray(c, np.int64) for c in with_2d)
+        block = _semantic_block(confusion_2d, names, "2d")
         out["miou2d"], out["macc2d"] = block["miou2d"], block["macc2d"]
+        # panoptic-lifting's folder mIoU (rare classes and unpredicted pixels dropped), same pooled pixels
+        out["miou2d_pl_folders"] = folder_miou_from_confusion(confusion_2d)[0]
         out["classes_2d"] = block["classes"]
     with_voxel = [s["voxel"] for s in stats if "voxel" in s]
     if with_voxel:

@@ -112,15 +112,13 @@ def folder_miou_panoptic_lifting(
     counting as FN; IoU_c = TP / (TP + FP + FN) (NaN if 0 / 0); a class covering < `robust` of the pooled
     pixels in both GT and prediction is NaN; mIoU = nanmean. Returns (mIoU, per-class IoU (C,)).
     gt, pred: label arrays of the same shape, e.g. (N, H, W)."""
-    gt_index = labels_to_index(np.asarray(gt).reshape(-1), class_ids)
-    pred_index = labels_to_index(np.asarray(pred).reshape(-1), class_ids)
-    if gt_index.shape != pred_index.shape:
-        raise ValueError(f"gt has {gt_index.size} labels, pred has {pred_index.size}")
-    keep = (gt_index >= 0) & (pred_index >= 0)
-    num_classes = len(class_ids)
-    confusion = np.bincount(
-        gt_index[keep] * num_classes + pred_index[keep], minlength=num_classes * num_classes
-    ).reshape(num_classes, num_classes)
+    return folder_miou_from_confusion(confusion_matrix(gt, pred, class_ids), robust)
+
+
+def folder_miou_from_confusion(confusion: np.ndarray, robust: float = 0.005) -> tuple[float, np.ndarray]:
+    """`folder_miou_panoptic_lifting` from a (C, C + 1) confusion (`confusion_matrix`): the unknown column,
+    the pixels whose prediction is not a class, is dropped."""
+    confusion = np.asarray(confusion, np.int64)[:, :-1]
     tp = np.diagonal(confusion).astype(np.float64)
     gt_count, pred_count = confusion.sum(axis=1), confusion.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
