@@ -102,10 +102,30 @@ def write_hdf5(path: Path, array: np.ndarray) -> None:
         handle.create_dataset("dataset", data=array)
 
 
+def hypersim_distances(name: str, size: tuple[int, int], plane_z: float, meters_per_unit: float,
+                       orientation: np.ndarray) -> np.ndarray:
+    """Ray length (m) to the world plane z = plane_z (asset units) from a camera at z = 0, cast as the
+    toolkit's ray-casting example does: rays M_cam_from_uv · (u, v, 1) on its uv grid, rotated to world."""
+    from pano3d.data.real.hypersim_cameras import camera_table
+
+    row = camera_table()[name]
+    m_cam_from_uv = np.array([[float(row[f"M_cam_from_uv_{i}{j}"]) for j in range(3)] for i in range(3)])
+    height, width = size
+    u, v = np.meshgrid(np.linspace(-1 + 1 / width, 1 - 1 / width, width),
+                       np.linspace(-1 + 1 / height, 1 - 1 / height, height)[::-1])  # fmt: skip
+    rays = np.stack([u, v, np.ones_like(u)], axis=-1) @ m_cam_from_uv.T @ np.asarray(orientation).T
+    t = plane_z / rays[..., 2]
+    return t * np.linalg.norm(rays, axis=-1) * meters_per_unit
+
+
 def write_hypersim_scene(
-    root: Path, name: str = "ai_001_001", camera: str = "cam_00", frames: int = 4
+    root: Path, name: str = "ai_001_001", camera: str = "cam_00", frames: int = 4,
+    size: tuple[int, int] = (12, 16), orientation: np.ndarray | None = None,
 ) -> Path:
-    """8×12 frames; the camera sits 2 asset units (= 1 m) along x per frame, with a flat wall 3 m ahead."""
+    """Frames of `size` (HyperSim's 3:4 aspect) as the HyperSim download holds them: the camera sits 2
+    asset units (= 1 m) along x per frame, a flat wall 6 asset units (3 m) ahead (world z = -6; the camera
+    looks down -z), depth_meters as float16 ray lengths from the toolkit's own ray casting."""
+    orientation = np.eye(3) if orientation is None else np.asarray(orientation, np.float64)
     scene = root / name
     (scene / "_detail").mkdir(parents=True, exist_ok=True)
     (scene / "_detail" / "metadata_scene.csv").write_text(
@@ -114,17 +134,15 @@ def write_hypersim_scene(
     write_hdf5(scene / "_detail" / camera / "camera_keyframe_positions.hdf5",
                np.array([[2.0 * i, 0, 0] for i in range(frames)]))
     write_hdf5(scene / "_detail" / camera / "camera_keyframe_orientations.hdf5",
-               np.stack([np.eye(3)] * frames))
-    height, width = 8, 12
-    focal = (width / 2) / np.tan(np.radians(30))
-    u, v = np.meshgrid(np.arange(width) - (width - 1) / 2, np.arange(height) - (height - 1) / 2)
-    distance = 3.0 * np.sqrt((u / focal) ** 2 + (v / focal) ** 2 + 1)  # z-depth 3 m everywhere
+               np.stack([orientation] * frames))
+    height, width = size
+    distance = hypersim_distances(name, size, -6.0, 0.5, orientation)
     distance[0, 0] = np.nan
     semantic = np.full((height, width), 1, dtype=np.int16)  # wall
-    semantic[:, 6:] = 5  # chair
+    semantic[:, width // 2 :] = 5  # chair
     semantic[-1] = -1
     instance = np.full((height, width), -1, dtype=np.int16)
-    instance[:, 6:] = 0  # HyperSim instance ids start at 0
+    instance[:, width // 2 :] = 0  # HyperSim instance ids start at 0
     for i in range(frames):
         images = scene / "images"
         (images / f"scene_{camera}_final_preview").mkdir(parents=True, exist_ok=True)

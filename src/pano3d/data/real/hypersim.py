@@ -11,18 +11,17 @@ One trajectory = one scene source, named `<scene>_<cam>` (e.g. `ai_001_001_cam_0
     <scene>/images/scene_<cam>_geometry_hdf5/frame.<i>.semantic_instance.hdf5   -1 = none
 
 Each HDF5 file holds one array named `dataset`. HyperSim cameras look down −z with +y up (OpenGL
-axes); poses are converted to OpenCV. Depth is stored as the Euclidean distance along each pixel's
-ray and converted to z-depth; NaN (e.g. windows) becomes 0 = invalid. Intrinsics assume HyperSim's
-standard camera, a 60° horizontal field of view with square pixels and the principal point at the
-image centre (the few tilt-shift scenes of the dataset deviate from this). Classes are NYU40;
-instance ids are shifted by +1 so that 0 means none.
+axes); poses are converted to OpenCV. Intrinsics are the scene's own, from the toolkit's
+`metadata_camera_parameters.csv` (`M_proj`, shipped as package data; `hypersim_cameras.py` derives K and
+the rotation of the tilt-shift optical axis, which is folded into the pose). Depth is stored as the
+Euclidean distance along each pixel's ray and converted to z-depth of that camera; NaN (e.g. windows)
+becomes 0 = invalid. Classes are NYU40; instance ids are shifted by +1 so that 0 means none.
 Reading needs the optional `h5py` package.
 """
 
 from __future__ import annotations
 
 import csv
-import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -34,10 +33,11 @@ import numpy as np
 from pano3d.classes import load_class_set
 from pano3d.data.io import read_rgb
 from pano3d.data.real.frames import OPENGL_TO_OPENCV, frames_to_sample, thing_instances
+from pano3d.data.real.hypersim_cameras import scene_camera, standard_intrinsics
 from pano3d.data.real.labels import lookup_from_ids
 from pano3d.errors import UserError
 
-HORIZONTAL_FOV_DEG = 60.0
+__all__ = ["HypersimConfig", "HypersimScene", "distance_to_depth", "hypersim_scenes", "standard_intrinsics"]
 _FRAME = re.compile(r"^frame\.(\d+)\.tonemap\.jpg$")
 
 
@@ -65,17 +65,12 @@ def read_hdf5(path: Path) -> np.ndarray:
         raise UserError(f"cannot read {path} ({exc}); expected an HDF5 file with a 'dataset' array") from None
 
 
-def standard_intrinsics(height: int, width: int) -> np.ndarray:
-    focal = (width / 2) / math.tan(math.radians(HORIZONTAL_FOV_DEG) / 2)
-    return np.array([[focal, 0, (width - 1) / 2], [0, focal, (height - 1) / 2], [0, 0, 1]])
-
-
 def distance_to_depth(distance: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """Euclidean ray length (H, W) -> z-depth (H, W) for pinhole K; NaN / inf -> 0."""
+    """Euclidean ray length (H, W) -> z-depth (H, W) for pinhole K (skew allowed); NaN / inf -> 0."""
     h, w = distance.shape
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    x, y = (u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1]
-    depth = distance.astype(np.float64) / np.sqrt(x * x + y * y + 1.0)
+    rays = np.stack([u, v, np.ones_like(u)], axis=-1) @ np.linalg.inv(k).T  # (H, W, 3), z = 1
+    depth = distance.astype(np.float64) / np.linalg.norm(rays, axis=-1)
     return np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
 
 
@@ -119,17 +114,25 @@ class HypersimScene:
         positions = read_hdf5(detail / "camera_keyframe_positions.hdf5") * scale
         return positions, read_hdf5(detail / "camera_keyframe_orientations.hdf5")
 
-    def pose(self, frame_id: int) -> np.ndarray:
+    def camera_model(self, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+        """(K (3, 3), R (3, 3)) of this scene at (height, width) (`hypersim_cameras.scene_camera`)."""
+        return scene_camera(self.scene_dir.name, height, width)
+
+    def pose(self, frame_id: int, axis_rotation: np.ndarray | None = None) -> np.ndarray:
+        """OpenCV camera-to-world (4, 4); `axis_rotation`: R (camera <- nominal camera), tilt-shift."""
         positions, rotations = self._trajectory
         if frame_id >= len(positions):
             raise UserError(f"{self.name}: frame {frame_id} has no camera keyframe ({len(positions)} stored)")
         c2w = np.eye(4)
         c2w[:3, :3], c2w[:3, 3] = rotations[frame_id], positions[frame_id]
-        return c2w @ OPENGL_TO_OPENCV
+        c2w = c2w @ OPENGL_TO_OPENCV
+        if axis_rotation is not None:
+            c2w[:3, :3] = c2w[:3, :3] @ np.asarray(axis_rotation).T
+        return c2w
 
     def read_frame(self, frame_id: int) -> dict[str, np.ndarray]:
         rgb = read_rgb(self.image_dir / f"frame.{frame_id:04d}.tonemap.jpg")
-        k = standard_intrinsics(*rgb.shape[:2])
+        k, axis_rotation = self.camera_model(*rgb.shape[:2])
         stem = self.geometry_dir / f"frame.{frame_id:04d}"
         distance = read_hdf5(Path(f"{stem}.depth_meters.hdf5"))
         semantic_raw = read_hdf5(Path(f"{stem}.semantic.hdf5")).astype(np.int64)
@@ -145,7 +148,7 @@ class HypersimScene:
             "rgb": rgb,
             "depth": distance_to_depth(distance, k),
             "intrinsics": k,
-            "pose": self.pose(frame_id),
+            "pose": self.pose(frame_id, axis_rotation),
             "semantic": semantic,
             "instance": thing_instances(semantic, instance, self.class_set),
         }
