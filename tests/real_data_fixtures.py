@@ -62,6 +62,36 @@ def write_scannet_scene(root: Path, name: str = "scene0000_00", frames: int = 6,
     return scene
 
 
+def write_scannet_25k_scene(root: Path, name: str = "scene0000_00", frames: int = 3) -> Path:
+    """`scannet_frames_25k` layout: every 100th frame, 6-digit names, intrinsics at the scene root, NYU40
+    uint8 labels and uint16 label * 1000 + k instances (k counts the objects of a label in the frame, in the
+    order of their raw instance ids, as BenchmarkScripts/2d_helpers writes them)."""
+    scene = root / name
+    rng = np.random.default_rng(1)
+    write_matrix(scene / "intrinsics_color.txt", np.array([[20.0, 0, 7.5, 0], [0, 20.0, 5.5, 0], [0, 0, 1, 0],
+                                                           [0, 0, 0, 1]]))  # fmt: skip
+    write_matrix(scene / "intrinsics_depth.txt", np.array([[10.0, 0, 3.5, 0], [0, 10.0, 2.5, 0], [0, 0, 1, 0],
+                                                           [0, 0, 0, 1]]))  # fmt: skip
+    for i in range(frames):
+        stem = f"{100 * i:06d}"
+        scene.joinpath("color").mkdir(parents=True, exist_ok=True)
+        colour = rng.integers(0, 255, (12, 16, 3), dtype=np.uint8)
+        Image.fromarray(colour).save(scene / "color" / f"{stem}.jpg")
+        write_png(scene / "depth" / f"{stem}.png", np.full((6, 8), 1500, dtype=np.uint16))
+        label = np.ones((12, 16), np.uint8)  # NYU40 wall
+        label[:, 8:12] = 5  # a chair
+        label[:, 12:] = 5  # a second chair
+        label[-1] = 0  # unannotated
+        write_png(scene / "label" / f"{stem}.png", label)
+        instance = np.full((12, 16), 1 * 1000 + 1, np.uint16)  # the wall, k = 1
+        instance[:, 8:12] = 5 * 1000 + 1 + (i % 2)  # chair order swaps in odd frames: ids are frame-local
+        instance[:, 12:] = 5 * 1000 + 2 - (i % 2)
+        instance[-1] = 0 * 1000 + 1  # the unannotated region is "object" 1 of label 0
+        write_png(scene / "instance" / f"{stem}.png", instance)
+        write_matrix(scene / "pose" / f"{stem}.txt", pose(i))
+    return scene
+
+
 def write_scannetpp_scene(
     root: Path, name: str = "0a5c013435", frames: int = 4, device: str = "dslr"
 ) -> Path:

@@ -6,7 +6,7 @@ from pano3d.data.dataset import SequenceDataset
 from pano3d.data.real.scannet import ScanNetConfig, scannet_scenes
 from pano3d.data.sampler import SequenceSamplerConfig
 from pano3d.errors import UserError
-from real_data_fixtures import RAW_TSV, pose, write_matrix, write_scannet_scene
+from real_data_fixtures import RAW_TSV, pose, write_matrix, write_scannet_25k_scene, write_scannet_scene
 
 
 @pytest.fixture
@@ -80,3 +80,29 @@ def test_sequence_dataset_over_scannet_is_deterministic(scannet_root):
     first = dataset[0]
     assert first["images"].shape[0] == 3 and set(first["frame_ids"]) <= {0, 1, 3, 4, 5}
     assert dataset[0]["frame_ids"] == first["frame_ids"]
+
+
+def test_scannet_frames_25k_layout(tmp_path):
+    write_scannet_25k_scene(tmp_path / "25k")
+    (scene,) = scannet_scenes(tmp_path / "25k", ScanNetConfig(frame_step=1))  # no TSV: labels are NYU40
+    assert scene.layout.name == "frames_25k" and scene.frame_ids == [0, 100, 200]
+    sample = scene.read([100])
+    assert sample["images"].shape == (1, 3, 6, 8)
+    assert torch.allclose(sample["depth"][0], torch.full((6, 8), 1.5))
+    assert torch.allclose(sample["intrinsics"][0], torch.tensor([[10.0, 0, 3.5], [0, 10.0, 2.5], [0, 0, 1]]))
+    assert torch.allclose(sample["camera_poses"][0], torch.from_numpy(pose(1)).float())
+    names = sample["class_names"]
+    semantic, instance = sample["semantic"][0].numpy(), sample["instance"][0].numpy()
+    assert (semantic[:-1, :4] == names.index("wall")).all()
+    assert (semantic[:-1, 4:] == names.index("chair")).all()
+    assert (semantic[-1] == -1).all()
+    # two chairs with label * 1000 + k ids (frame-local: swapped in frame 100), the wall is stuff
+    assert set(np.unique(instance[:-1, 4:6]).tolist()) == {5002}
+    assert set(np.unique(instance[:-1, 6:]).tolist()) == {5001}
+    assert (instance[:, :4] == 0).all() and (instance[-1] == 0).all()
+    colour = scannet_scenes(tmp_path / "25k", ScanNetConfig(frame_step=1, resolution="color"))[0].read([0])
+    assert colour["images"].shape == (1, 3, 12, 16) and float(colour["intrinsics"][0, 0, 0]) == 20.0
+    with pytest.raises(UserError, match="cannot give ScanNet200"):
+        scannet_scenes(tmp_path / "25k", ScanNetConfig(classes="scannet200"))
+    with pytest.raises(UserError, match="missing folder"):
+        scannet_scenes(tmp_path / "25k", ScanNetConfig(layout="sensreader", label_source="nyu40"))
