@@ -92,10 +92,36 @@ def write_scannet_25k_scene(root: Path, name: str = "scene0000_00", frames: int 
     return scene
 
 
+def nerfstudio_transform(c2w_opencv: np.ndarray) -> np.ndarray:
+    """The toolkit's `common/utils/nerfstudio.py` conversion, step by step: OpenCV -> OpenGL camera axes,
+    then world rows x <-> y swapped and z negated."""
+    c2w = np.array(c2w_opencv, np.float64)
+    c2w[0:3, 1:3] *= -1
+    c2w = c2w[np.array([1, 0, 2, 3]), :]
+    c2w[2, :] *= -1
+    return c2w
+
+
+def panoptic_rgb(semantic: np.ndarray, instance: np.ndarray, cls_sep: int = 256) -> np.ndarray:
+    """PanSt3R's id2rgb of id = instance * cls_sep + class (id 0 = no annotation)."""
+    ids = np.where(semantic >= 0, instance * cls_sep + semantic, 0).astype(np.int64)
+    return np.stack([ids % 256, ids // 256 % 256, ids // 65536], axis=-1).astype(np.uint8)
+
+
+def scannetpp_labels(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Left floor (top-100 index 2, stuff) object 3, right table (index 3) object 5; top row unlabelled."""
+    semantic = np.full((height, width), 2, np.int64)
+    semantic[:, width // 2 :] = 3
+    semantic[0] = -1
+    instance = np.where(semantic == 3, 5, np.where(semantic == 2, 3, 0))
+    return semantic, instance
+
+
 def write_scannetpp_scene(
     root: Path, name: str = "0a5c013435", frames: int = 4, device: str = "dslr"
 ) -> Path:
-    """Images 12×8 stored at half the 24×16 calibration size; panoptic PNGs with top-100 ids."""
+    """nerfstudio layout: images 12×8 stored at half the 24×16 calibration (COLMAP cx = w / 2); poses written
+    by the toolkit's nerfstudio conversion of `pose(i)`; panoptic PNGs in PanSt3R's encoding."""
     scene = root / name / device
     image_dir, depth_dir, transforms = {
         "dslr": ("undistorted_images", "undistorted_depths", "transforms_undistorted.json"),
@@ -103,25 +129,87 @@ def write_scannetpp_scene(
     }[device]
     suffix = ".JPG" if device == "dslr" else ".jpg"
     entries = []
+    semantic, instance = scannetpp_labels(8, 12)
     for i in range(frames):
         stem = f"DSC{i:05d}" if device == "dslr" else f"frame_{i:06d}"
         (scene / image_dir).mkdir(parents=True, exist_ok=True)
         image = Image.fromarray(np.full((8, 12, 3), 40 * i, dtype=np.uint8))
         image.save(scene / image_dir / f"{stem}{suffix}")
         write_png(scene / depth_dir / f"{stem}.png", np.full((4, 6), 2000, dtype=np.uint16))
-        panoptic = np.zeros((8, 12, 3), dtype=np.uint8)
-        panoptic[:, :6, 0] = 2  # floor (top-100 index 2), instance 0
-        panoptic[:, 6:, 0] = 3  # table (index 3), instance 5 -> id 5 * 256 + 3
-        panoptic[:, 6:, 1] = 5
-        panoptic[0, :, 0] = 255  # ignore
-        write_png(scene / "panoptic" / f"{stem}.png", panoptic)
-        c2w_gl = pose(i)
-        entries.append({"file_path": f"{stem}{suffix}", "transform_matrix": c2w_gl.tolist(),
-                        "is_bad": i == frames - 1})
-    meta = {"fl_x": 30.0, "fl_y": 30.0, "cx": 11.5, "cy": 7.5, "w": 24, "h": 16, "frames": entries[::-1]}
+        write_png(scene / "panoptic" / f"{stem}.png", panoptic_rgb(semantic, instance))
+        matrix = nerfstudio_transform(pose(i)).tolist()
+        bad = i == frames - 1
+        entries.append({"file_path": f"{stem}{suffix}", "transform_matrix": matrix, "is_bad": bad})
+    meta = {"fl_x": 30.0, "fl_y": 30.0, "cx": 12.0, "cy": 8.0, "w": 24, "h": 16, "frames": entries[::-1]}
     (scene / "nerfstudio").mkdir(parents=True, exist_ok=True)
     (scene / "nerfstudio" / transforms).write_text(json.dumps(meta))
     return scene.parent
+
+
+def write_panst3r_scene(root: Path, name: str = "0a5c013435") -> Path:
+    """PanSt3R's preprocess_scannetpp.py output: 2 DSLR + 1 iPhone frames (12×9), COLMAP-convention K."""
+    scene = root / name
+    names = ["DSC00010", "DSC00020", "frame_000040"]
+    k = np.array([[10.0, 0, 6.0], [0, 10.0, 4.5], [0, 0, 1]])  # COLMAP: centre of 12×9 at (6, 4.5)
+    semantic, instance = scannetpp_labels(9, 12)
+    for i, stem in enumerate(names):
+        write_png(scene / "images" / f"{stem}.jpg", np.full((9, 12, 3), 30 * i, np.uint8))
+        write_png(scene / "depth" / f"{stem}.png", np.full((9, 12), 1250 + i, np.uint16))
+        write_png(scene / "panoptic" / f"{stem}.png", panoptic_rgb(semantic, instance))
+    np.savez(scene / "scene_metadata.npz", trajectories=np.stack([pose(i) for i in range(3)]),
+             intrinsics=np.stack([k] * 3), images=np.array(names), pairs=np.zeros((0, 3)),
+             cls_sep=256)  # fmt: skip
+    return scene
+
+
+def write_scannetpp_toolkit_scene(root: Path, semantics_root: Path, name: str = "0a5c013435",
+                                  with_semantics_png: bool = True) -> Path:
+    """Official toolkit iPhone outputs: rgb 16×12, COLMAP text model (OPENCV camera, world-to-camera
+    quaternions), render_depth uint16 mm, semantics_2d obj_ids (.pth of a numpy array) and semantics PNGs
+    (top-100 index, 255 ignore) for every 2nd image; segments_anno.json with the object labels."""
+    import torch
+    from scipy.spatial.transform import Rotation
+
+    scene = root / name
+    device = scene / "iphone"
+    (device / "colmap").mkdir(parents=True, exist_ok=True)
+    (device / "colmap" / "cameras.txt").write_text(
+        "# Camera list with one line of data per camera:\n1 OPENCV 16 12 20.0 21.0 8.0 6.0 0.01 0 0 0\n"
+    )
+    lines = ["# Image list with two lines of data per image:"]
+    for i in range(4):
+        w2c = np.linalg.inv(pose(i) @ _yaw(0.2 * i))
+        qx, qy, qz, qw = Rotation.from_matrix(w2c[:3, :3]).as_quat()
+        t = w2c[:3, 3]
+        lines += [f"{i + 1} {qw} {qx} {qy} {qz} {t[0]} {t[1]} {t[2]} 1 frame_{10 * i:06d}.jpg", ""]
+    (device / "colmap" / "images.txt").write_text("\n".join(lines) + "\n")
+    semantic, instance = scannetpp_labels(12, 16)
+    obj_ids = np.where(semantic == 3, 7, np.where(semantic == 2, 4, 0))  # objectIds of segments_anno.json
+    obj_ids[-1, :2] = 9  # an object whose label is not a top-100 class
+    for i in range(4):
+        stem = f"frame_{10 * i:06d}"
+        write_png(device / "rgb" / f"{stem}.jpg", np.full((12, 16, 3), 50, np.uint8))
+        write_png(device / "render_depth" / f"{stem}.png", np.full((12, 16), 1800, np.uint16))
+        if i % 2:
+            continue
+        (semantics_root / "obj_ids" / name).mkdir(parents=True, exist_ok=True)
+        torch.save(obj_ids.astype(np.int32), semantics_root / "obj_ids" / name / f"{stem}.jpg.pth")
+        if with_semantics_png:
+            png = np.where(semantic >= 0, semantic, 255).astype(np.uint8)
+            png[-1, :2] = 255
+            write_png(semantics_root / "semantics" / name / f"{stem}.jpg.png", png)
+    groups = [{"objectId": 4, "label": "floor", "segments": []},
+              {"objectId": 7, "label": "table", "segments": []},
+              {"objectId": 9, "label": "spaceship", "segments": []}]  # fmt: skip
+    (scene / "scans").mkdir(parents=True, exist_ok=True)
+    (scene / "scans" / "segments_anno.json").write_text(json.dumps({"segGroups": groups}))
+    return scene
+
+
+def _yaw(angle: float) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = [[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]]
+    return out
 
 
 def write_hdf5(path: Path, array: np.ndarray) -> None:

@@ -1,21 +1,23 @@
-"""ScanNet++ scenes, undistorted DSLR or iPhone images as commonly preprocessed.
+"""ScanNet++ scenes (top-100 semantic classes, 84 of them with instances) in the layouts public tools write.
 
-Layout of one scene (`<root>/<scene_id>/`), `<device>` = `dslr` or `iphone`:
+`layout` selects the producer (`scannetpp_layouts.py` has every file name, dtype and convention):
 
-    dslr/undistorted_images/<name>.JPG        undistorted DSLR images (toolkit `undistort`)
-    dslr/undistorted_depths/<name>.png        uint16 mm depth rendered from the mesh, 0 = invalid
-    dslr/nerfstudio/transforms_undistorted.json
-    iphone/rgb/<name>.jpg, iphone/depth/<name>.png (uint16 mm, 256×192, upsampled here)
-    iphone/nerfstudio/transforms.json
-    <device>/panoptic/<name>.png              RGB panoptic id = R + 256·G + 256²·B,
-                                              class = id % 256 (top-100 index), instance = id // 256
+* `toolkit` — the official toolkit's iPhone outputs: `iphone/rgb/`, `iphone/colmap/`, the renderer's
+  `iphone/render_depth/` and the 2D semantics step's `obj_ids/` (+ `semantics/`, or the labels of
+  `scans/segments_anno.json`) under `semantics_root`.
+* `panst3r` — PanSt3R's `tools/preprocess_scannetpp.py` output (`scene_metadata.npz`, `images/`,
+  `depth/`, `panoptic/`), DSLR or iPhone frames by name.
+* `nerfstudio` — the toolkit's nerfstudio export for images and poses (`dslr/undistorted_images/` +
+  `dslr/nerfstudio/transforms_undistorted.json` from `dslr/undistort.py`, or `iphone/rgb/` +
+  `iphone/nerfstudio/transforms.json`) with depth in `<device>/undistorted_depths/` (DSLR) or
+  `iphone/depth/` (the LiDAR maps, uint16 mm, 256×192, upsampled here) and labels in `<device>/panoptic/`
+  (PanSt3R's encoding). No official tool writes the DSLR depth or the panoptic PNGs: this layout is for
+  data prepared by other means.
 
-The nerfstudio JSON gives `fl_x, fl_y, cx, cy, w, h` (shared or per frame; K is rescaled when the
-stored images are smaller than `w × h`), and per frame
-`file_path` and `transform_matrix` (camera-to-world, OpenGL axes; converted to OpenCV here);
-frames with `"is_bad": true` are skipped. Semantic ids ≥ 100 (the −100 / 255 ignore conventions)
-become −1; instance ids are kept for the 84 instance classes only. The panoptic encoding follows
-PanSt3R's ScanNet++ loader (`inst = id // 256`, `cls = id % 256`).
+Every layout gives poses as OpenCV camera-to-world in the world frame of the mesh (`scans/`), K in our
+pixel-centre convention (rescaled when images are smaller than the calibration), depth in metres
+(0 = invalid) resized to the image by nearest neighbour, semantic = top-100 index (-1 = ignore) and
+instance ids for the 84 instance classes only.
 """
 
 from __future__ import annotations
@@ -31,39 +33,43 @@ import numpy as np
 
 from pano3d.classes import load_class_set
 from pano3d.data.io import read_depth_png, read_rgb
-from pano3d.data.real.frames import (
-    OPENGL_TO_OPENCV,
-    frames_to_sample,
-    resize_nearest,
-    scale_intrinsics,
-    thing_instances,
+from pano3d.data.real.frames import frames_to_sample, resize_nearest, scale_intrinsics, thing_instances
+from pano3d.data.real.scannetpp_layouts import (
+    FrameRecord,
+    colmap_to_ours,
+    decode_panoptic,
+    nerfstudio_pose,
+    panst3r_frames,
+    toolkit_frames,
 )
 from pano3d.errors import UserError
 
-_LAYOUT = {
+__all__ = ["ScanNetPPConfig", "ScanNetPPScene", "decode_panoptic", "scannetpp_scenes"]
+
+_NERFSTUDIO = {
     "dslr": ("undistorted_images", "undistorted_depths", "transforms_undistorted.json"),
     "iphone": ("rgb", "depth", "transforms.json"),
+}
+_MARKER = {  # a scene folder of each layout has this
+    "nerfstudio": lambda p, device: (p / device / "nerfstudio").is_dir(),
+    "panst3r": lambda p, device: (p / "scene_metadata.npz").is_file(),
+    "toolkit": lambda p, device: (p / "iphone" / "colmap").is_dir(),
 }
 
 
 @dataclass
 class ScanNetPPConfig:
     device: Literal["dslr", "iphone"] = "dslr"
+    layout: Literal["nerfstudio", "panst3r", "toolkit"] = "nerfstudio"
+    semantics_root: Path | None = None  # layout toolkit: save_dir of semantic/prep/semantics_2d.py
     frame_step: int = 20
     depth_scale: float = 1000.0
 
     def validate(self) -> None:
         if self.frame_step < 1 or self.depth_scale <= 0:
             raise UserError("ScanNet++ config: needs frame_step >= 1 and depth_scale > 0")
-
-
-def decode_panoptic(rgb: np.ndarray, num_classes: int) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W, 3) uint8 panoptic PNG -> semantic (H, W) int64 (-1 = ignore), instance (H, W) int64."""
-    channels = rgb.astype(np.int64)
-    panoptic = channels[..., 0] + 256 * channels[..., 1] + 65536 * channels[..., 2]
-    semantic = panoptic % 256
-    semantic[semantic >= num_classes] = -1
-    return semantic, panoptic // 256
+        if self.layout == "toolkit" and self.device != "iphone":
+            raise UserError("ScanNet++ layout 'toolkit' reads the iPhone data only (device: iphone)")
 
 
 def _intrinsics(entry: dict, shared: dict, path: Path) -> np.ndarray:
@@ -73,26 +79,40 @@ def _intrinsics(entry: dict, shared: dict, path: Path) -> np.ndarray:
         if value is None:
             raise UserError(f"{path}: '{key}' missing (neither per frame nor shared)")
         values[key] = float(value)
-    return np.array([[values["fl_x"], 0, values["cx"]], [0, values["fl_y"], values["cy"]], [0, 0, 1]])
+    k = np.array([[values["fl_x"], 0, values["cx"]], [0, values["fl_y"], values["cy"]], [0, 0, 1]])
+    return colmap_to_ours(k)  # nerfstudio keeps COLMAP's pixel-centre convention
 
 
 class ScanNetPPScene:
     """One ScanNet++ scene; a `SceneSource` for `SequenceDataset`. Frame ids index the sorted frames."""
 
     def __init__(self, path: str | Path, cfg: ScanNetPPConfig):
+        cfg.validate()
         self.path = Path(path)
         self.name = self.path.name
         self.cfg = cfg
         self.class_set = load_class_set("scannetpp100")
-        self.device_dir = self.path / cfg.device
-        image_dir, depth_dir, transforms = _LAYOUT[cfg.device]
-        self.image_dir, self.depth_dir = self.device_dir / image_dir, self.device_dir / depth_dir
-        self.transforms_path = self.device_dir / "nerfstudio" / transforms
-        if not self.transforms_path.is_file():
-            raise UserError(f"missing file {self.transforms_path}; not a ScanNet++ {cfg.device} scene")
+        if cfg.layout == "nerfstudio":
+            self.device_dir = self.path / cfg.device
+            image_dir, depth_dir, transforms = _NERFSTUDIO[cfg.device]
+            self.image_dir, self.depth_dir = self.device_dir / image_dir, self.device_dir / depth_dir
+            self.transforms_path = self.device_dir / "nerfstudio" / transforms
+            if not self.transforms_path.is_file():
+                raise UserError(f"missing file {self.transforms_path}; not a ScanNet++ {cfg.device} scene")
 
     @cached_property
-    def _frames(self) -> list[dict]:
+    def _frames(self) -> list[FrameRecord]:
+        if self.cfg.layout == "panst3r":
+            frames = panst3r_frames(self.path, self.cfg.device, len(self.class_set))
+        elif self.cfg.layout == "toolkit":
+            frames = toolkit_frames(self.path, self.cfg.semantics_root, self.class_set.names)
+        else:
+            frames = self._nerfstudio_frames()
+        if not frames:
+            raise UserError(f"{self.path}: no {self.cfg.device} frames in the {self.cfg.layout} layout")
+        return frames
+
+    def _nerfstudio_frames(self) -> list[FrameRecord]:
         try:
             meta = json.loads(self.transforms_path.read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -106,14 +126,18 @@ class ScanNetPPScene:
             c2w = np.asarray(entry["transform_matrix"], dtype=np.float64)
             if c2w.shape != (4, 4) or not np.isfinite(c2w).all():
                 raise UserError(f"{self.transforms_path}: bad transform_matrix for {entry['file_path']}")
-            out.append(
-                {
-                    "name": Path(entry["file_path"]).name,
-                    "pose": c2w @ OPENGL_TO_OPENCV,
-                    "intrinsics": _intrinsics(entry, meta, self.transforms_path),
-                    "size": (int(entry.get("h", meta.get("h", 0))), int(entry.get("w", meta.get("w", 0)))),
-                }
-            )
+            name = Path(entry["file_path"]).name
+            stem = Path(name).stem
+            panoptic = self.device_dir / "panoptic" / f"{stem}.png"
+
+            def labels(panoptic=panoptic):
+                return decode_panoptic(read_rgb(panoptic), len(self.class_set))
+
+            size = (int(entry.get("h", meta.get("h", 0))), int(entry.get("w", meta.get("w", 0))))
+            out.append(FrameRecord(
+                name, self.image_dir / name, self.depth_dir / f"{stem}.png", nerfstudio_pose(c2w),
+                _intrinsics(entry, meta, self.transforms_path), size, labels,
+            ))  # fmt: skip
         return out
 
     @cached_property
@@ -122,26 +146,23 @@ class ScanNetPPScene:
 
     def read_frame(self, frame_id: int) -> dict[str, np.ndarray]:
         frame = self._frames[frame_id]
-        stem = Path(frame["name"]).stem
-        rgb = read_rgb(self.image_dir / frame["name"])
+        rgb = read_rgb(frame.image)
         size = rgb.shape[:2]
-        depth = resize_nearest(read_depth_png(self.depth_dir / f"{stem}.png", self.cfg.depth_scale), size)
-        panoptic_path = self.device_dir / "panoptic" / f"{stem}.png"
-        panoptic = read_rgb(panoptic_path)
-        if panoptic.shape[:2] != size:
+        depth = resize_nearest(read_depth_png(frame.depth, self.cfg.depth_scale), size)
+        semantic, instance = frame.labels()
+        if semantic.shape != size:
             raise UserError(
-                f"{panoptic_path} is {panoptic.shape[1]}x{panoptic.shape[0]}, the image "
-                f"{size[1]}x{size[0]}; panoptic maps must match the images"
+                f"labels of {frame.name} are {semantic.shape[1]}x{semantic.shape[0]}, the image "
+                f"{size[1]}x{size[0]}; label maps must match the images"
             )
-        semantic, instance = decode_panoptic(panoptic, len(self.class_set))
-        k = frame["intrinsics"]
-        if all(frame["size"]) and frame["size"] != size:  # images stored downscaled from (h, w)
-            k = scale_intrinsics(k, frame["size"], size)
+        k = frame.intrinsics
+        if all(frame.size) and frame.size != size:  # images stored downscaled from the calibration
+            k = scale_intrinsics(k, frame.size, size)
         return {
             "rgb": rgb,
             "depth": depth,
             "intrinsics": k,
-            "pose": frame["pose"],
+            "pose": frame.pose,
             "semantic": semantic,
             "instance": thing_instances(semantic, instance, self.class_set),
         }
@@ -155,14 +176,17 @@ class ScanNetPPScene:
 def scannetpp_scenes(
     root: str | Path, cfg: ScanNetPPConfig, scene_names: Sequence[str] | None = None
 ) -> list[ScanNetPPScene]:
-    """Scenes under `root` that have `<device>/nerfstudio/`, or exactly `scene_names`."""
+    """Scenes under `root` that have the layout's files, or exactly `scene_names`."""
+    cfg.validate()
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"ScanNet++ folder {root} does not exist")
     if scene_names is None:
-        paths = sorted(p for p in root.iterdir() if (p / cfg.device / "nerfstudio").is_dir())
+        paths = sorted(p for p in root.iterdir() if p.is_dir() and _MARKER[cfg.layout](p, cfg.device))
     else:
         paths = [root / name for name in scene_names]
     if not paths:
-        raise UserError(f"{root} holds no ScanNet++ scenes with {cfg.device}/nerfstudio/")
+        where = {"nerfstudio": f"{cfg.device}/nerfstudio/", "panst3r": "scene_metadata.npz",
+                 "toolkit": "iphone/colmap/"}[cfg.layout]  # fmt: skip
+        raise UserError(f"{root} holds no ScanNet++ scenes with {where}")
     return [ScanNetPPScene(p, cfg) for p in paths]
