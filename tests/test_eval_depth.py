@@ -124,3 +124,20 @@ def test_delta_125_hand_computed_and_empty_frame_scale_is_nan():
     assert result.per_frame_delta_125[0] == pytest.approx(100.0 * np.mean(ratios < 1.25))
     assert math.isnan(result.per_frame_delta_125[1]) and math.isnan(result.scales[1])
     assert result.delta_125 == result.per_frame_delta_125[0]
+
+
+SHAPES = [((16, 20), (32, 40)), ((30, 41), (17, 23)), ((17, 23), (30, 41)), ((64, 48), (24, 18))]
+
+
+@pytest.mark.parametrize("shapes", SHAPES)
+def test_nearest_resize_equals_skimage_order_0(shapes):
+    """IGGT resizes with skimage.transform.resize(order=0, anti_aliasing=False), which is
+    scipy.ndimage.zoom(order=0, grid_mode=True) (skimage >= 0.19); ours equals it, up- and downsampling."""
+    from scipy import ndimage
+
+    from pano3d.eval.depth import _resize_nearest
+
+    (h, w), (out_h, out_w) = shapes
+    pred = np.random.default_rng(h * w).random((h, w))
+    reference = ndimage.zoom(pred, (out_h / h, out_w / w), order=0, mode="mirror", grid_mode=True)
+    np.testing.assert_array_equal(_resize_nearest(pred, (out_h, out_w)), reference)
