@@ -141,3 +141,15 @@ def test_nearest_resize_equals_skimage_order_0(shapes):
     pred = np.random.default_rng(h * w).random((h, w))
     reference = ndimage.zoom(pred, (out_h / h, out_w / w), order=0, mode="mirror", grid_mode=True)
     np.testing.assert_array_equal(_resize_nearest(pred, (out_h, out_w)), reference)
+
+
+def test_infinite_prediction_scale_zero_as_iggt():
+    gt = np.array([[[1.0, 2.0, 3.0]]])
+    pred = np.array([[[1.0, np.inf, np.inf]]])
+    iggt = per_view_depth_metrics(gt, pred)
+    # median(pred) = inf -> ratio 0 is finite, so IGGT keeps it: p = (0, NaN, NaN) -> clipped 0.1, NaN
+    assert iggt.scales[0] == 0.0 and iggt.abs_rel == pytest.approx(100.0 * 0.9 / 3)
+    strict = per_view_depth_metrics(gt, pred, nonfinite="strict")
+    # strict: scale 2 from the finite pixel; +inf is clipped to 100 m
+    assert strict.scales[0] == 2.0
+    assert strict.abs_rel == pytest.approx(100.0 * (1.0 + 98.0 / 2 + 97.0 / 3) / 3)

@@ -17,7 +17,8 @@ Per frame (`per_view_depth_metrics`):
 Non-finite values (`nonfinite`):
 * "iggt" (default, reproduces IGGT): +inf GT is valid (it adds 0 to AbsRel and is an outlier); a NaN
   prediction makes the median NaN, so the frame keeps scale 1, and a NaN pixel adds 0 to AbsRel, is an
-  outlier for the inlier ratio and is skipped by delta.
+  outlier for the inlier ratio and is skipped by delta; +inf predictions that make the median infinite give
+  scale 0 (finite), so every pixel is clipped to 0.1 and the +inf ones become NaN (0 error).
 * "strict" (our deviation): non-finite GT is invalid; the scale is the median over finite predictions; a
   NaN prediction scores as 0 -> clipped to 0.1 (a large error), +inf as 100. Use it when a model can
   emit NaN: IGGT's rule rewards NaN pixels with zero error (docs/evaluation.md).
@@ -100,7 +101,8 @@ def _frame_errors(gt: np.ndarray, pred: np.ndarray, scale: float, nonfinite: str
     valid = gt > 0
     if not valid.any():
         return float("nan"), float("nan"), float("nan")
-    p = pred[valid] * scale
+    with np.errstate(invalid="ignore"):  # inf * 0 (IGGT's scale 0 when the median is infinite) is NaN
+        p = pred[valid] * scale
     if nonfinite == "strict":
         p = np.nan_to_num(p, nan=0.0)
     p = np.clip(p, *CLIP_RANGE)
