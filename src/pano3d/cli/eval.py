@@ -58,8 +58,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--min-confidence", type=float, default=None, help="IGGT: drop predicted points below"
     )
     parser.add_argument("--no-align", action="store_true", help="IGGT: skip the Sim(3) alignment")
+    add_reference_arguments(parser)
     parser.add_argument("-o", "--output", type=Path, help="write the results as JSON")
     parser.add_argument("--quiet", action="store_true", help="no table and no progress bar")
+
+
+def add_reference_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options that select the reference behaviour or our deviation (docs/evaluation.md, table)."""
+    parser.add_argument("--gt-percentile-cut", type=float, default=99.0,
+                        help="IGGT: drop GT above its own q-th percentile (IGGT's loader: 99; <= 0: no cut)")
+    parser.add_argument("--percentile-over", choices=("map", "valid"), default="map",
+                        help="IGGT cut: percentile of the whole map, zeros included (IGGT), or valid pixels")
+    parser.add_argument("--depth-nonfinite", choices=("iggt", "strict"), default="iggt",
+                        help="IGGT: NaN / inf depth rules of IGGT, or strict (NaN prediction = error)")
+    parser.add_argument("--pq-float32", action="store_true",
+                        help="PQ: float32 area division as a stock panoptic-lifting run")
+    parser.add_argument("--pq-void-as-class", action="store_true",
+                        help="PQ: predicted void is a stuff class (panoptic-lifting's predicted class 0)")
+
+
+def _reference_options(args: argparse.Namespace):
+    """(IGGT depth keyword arguments, PqOptions) from `add_reference_arguments`."""
+    from pano3d.eval.protocols import PqOptions
+
+    cut = args.gt_percentile_cut if args.gt_percentile_cut > 0 else None
+    depth = {"gt_percentile_cut": cut, "percentile_over": args.percentile_over,
+             "nonfinite": args.depth_nonfinite}  # fmt: skip
+    return depth, PqOptions(float32_areas=args.pq_float32, pred_void_as_stuff=args.pq_void_as_class)
 
 
 def _parse_shard(text: str | None) -> tuple[int, int] | None:
@@ -112,6 +137,7 @@ def _run_protocols(args: argparse.Namespace) -> int:
 
     if args.data is None or (args.pred is None) == (args.model is None):
         raise UserError("'pano3d eval' needs --data DIR and exactly one of --pred DIR or --model M")
+    depth_opts, pq_opts = _reference_options(args)
     run = EvalRun(
         data=args.data,
         pred=args.pred,
@@ -123,8 +149,10 @@ def _run_protocols(args: argparse.Namespace) -> int:
         shard=_parse_shard(args.shard),
         unite=P.UniteOptions(min_region_size=args.min_region_size),
         iggt=P.IggtOptions(
-            voxel_size=args.voxel_size, min_confidence=args.min_confidence, align=not args.no_align
+            voxel_size=args.voxel_size, min_confidence=args.min_confidence, align=not args.no_align,
+            **depth_opts,
         ),
+        pq=pq_opts,
         progress=not args.quiet,
     )
     run.validate()  # every argument is checked before any file is read

@@ -78,6 +78,7 @@ class EvalRun:
     shard: tuple[int, int] | None = None
     unite: P.UniteOptions = field(default_factory=P.UniteOptions)
     iggt: P.IggtOptions = field(default_factory=P.IggtOptions)
+    pq: P.PqOptions = field(default_factory=P.PqOptions)
     progress: bool = True
 
     def validate(self) -> None:
@@ -101,7 +102,7 @@ def _scene_stats(run: EvalRun, gt, pred, frames) -> dict:
             elif protocol == "iggt":
                 stats["iggt"] = P.iggt_scene(gt_sub, pred_sub, run.iggt)
             else:
-                stats["pq"] = P.pq_scene(gt_sub, pred_sub)
+                stats["pq"] = P.pq_scene(gt_sub, pred_sub, run.pq)
         except ValueError as exc:
             raise UserError(f"scene {gt.name}, protocol {protocol}: {exc}") from None
     return stats
@@ -132,7 +133,7 @@ def evaluate_dataset(run: EvalRun) -> dict:
             pred, frames = read_prediction(run.pred / gt.name / PREDICTION_FILE, gt)
         scene_stats[gt.name] = _scene_stats(run, gt, pred, frames)
     options = {"frames": run.frames, "frame_count": run.frame_count}
-    options.update(unite=vars(run.unite), iggt=vars(run.iggt))
+    options.update(unite=vars(run.unite), iggt=vars(run.iggt), pq=vars(run.pq))
     report = build_report(scene_stats, run.protocols, classes or {}, options)
     if run.shard:
         report["shard"] = {"index": run.shard[0], "count": run.shard[1]}
