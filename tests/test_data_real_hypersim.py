@@ -17,7 +17,7 @@ from pano3d.data.real.hypersim_cameras import (
     scene_camera,
 )
 from pano3d.errors import UserError
-from pano3d.eval.scene import lift_depth
+from pano3d.geometry.arrays import lift_depth
 
 # a tilt-shift scene: skew 16 px, principal point 237 px off centre, optical axis tilted by 16°
 NON_STANDARD = "ai_019_007"
@@ -52,7 +52,7 @@ def test_rays_equal_the_toolkit_ray_casting_for_every_scene():
 
 
 def test_hypersim_sample(tmp_path):
-    from real_data_fixtures import write_hypersim_scene
+    from support.real_data_fixtures import write_hypersim_scene
 
     pytest.importorskip("h5py")
     write_hypersim_scene(tmp_path / "hs")
@@ -78,7 +78,7 @@ def test_hypersim_sample(tmp_path):
 def test_non_standard_camera_scene_lifts_onto_the_wall(tmp_path):
     """A tilt-shift scene written with the toolkit's ray casting: depth, K and pose from the reader put every
     pixel on the wall (world z = -3 m), to float16 depth precision; the standard camera would not."""
-    from real_data_fixtures import write_hypersim_scene
+    from support.real_data_fixtures import write_hypersim_scene
 
     pytest.importorskip("h5py")
     yaw = np.radians(10.0)

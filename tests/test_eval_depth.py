@@ -135,7 +135,7 @@ def test_nearest_resize_equals_skimage_order_0(shapes):
     scipy.ndimage.zoom(order=0, grid_mode=True) (skimage >= 0.19); ours equals it, up- and downsampling."""
     from scipy import ndimage
 
-    from pano3d.eval.depth import _resize_nearest
+    from pano3d.geometry.arrays import nearest_resize as _resize_nearest
 
     (h, w), (out_h, out_w) = shapes
     pred = np.random.default_rng(h * w).random((h, w))
