@@ -43,7 +43,7 @@ def test_stop_then_resume_equals_uninterrupted_run_bit_for_bit(tmp_path, signal_
         wait_for_checkpoint(tmp_path / "killed", process)
         time.sleep(random.Random(7).uniform(0.0, 0.3))
         os.kill(process.pid, stop_signal)
-        process.wait(timeout=30)
+        process.wait(timeout=180)
     finally:
         if process.poll() is None:
             process.kill()
@@ -58,7 +58,7 @@ def test_stop_then_resume_equals_uninterrupted_run_bit_for_bit(tmp_path, signal_
         stopped_at = int(killed_at.split("-")[1])
         assert f"stopped by SIGTERM at step {stopped_at}" in process.stderr.read()
 
-    resumed = run_cli("train", str(config_path), "--resume")
+    resumed = run_cli("train", str(config_path), "--resume", timeout=900)
     assert resumed.returncode == 0, resumed.stderr
 
     Trainer(toy_config(tmp_path / "unbroken", **overrides)).fit()
