@@ -24,7 +24,8 @@ def test_unknown_override_is_one_line_exit_2(tmp_path, capsys):
     assert main(["train", str(config), "schedule.warmup=3"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0
-    assert "unknown config key 'schedule.warmup'; allowed keys: decay_at, decay_factor, kind, min_factor, warmup_steps" in err
+    allowed = "allowed keys: decay_at, decay_factor, kind, min_factor, warmup_steps"
+    assert f"unknown config key 'schedule.warmup'; {allowed}" in err
 
 
 def test_unknown_key_in_file_and_missing_file(tmp_path, capsys):

@@ -20,7 +20,8 @@ def test_tiny_recipe_loads_and_builds_its_task():
 def test_unknown_keys_are_named_with_allowed_keys():
     with pytest.raises(UserError, match=r"unknown config key 'warmup' in 'schedule'; allowed keys: decay_at"):
         from_dict(TrainConfig, {"schedule": {"warmup": 10}})
-    with pytest.raises(UserError, match=r"unknown config key 'optim.lrr'; allowed keys: betas, clip_per_group, eps"):
+    expected = r"unknown config key 'optim.lrr'; allowed keys: betas, clip_per_group, eps"
+    with pytest.raises(UserError, match=expected):
         apply_overrides(TrainConfig(), ["optim.lrr=1"])
 
 
