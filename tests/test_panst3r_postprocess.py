@@ -35,7 +35,10 @@ def _check(name, key, result):
         assert torch.equal(pan.to(official.dtype), official), f"{key} view {i}"
         if f"{key}/conf/{i}" in ref:
             assert torch.allclose(result.conf[i], ref[f"{key}/conf/{i}"], rtol=1e-5, atol=1e-6)
-    assert result.segments == [{k: v for k, v in s.items() if k != "category_name(added)"} for s in segments]
+    expected = [{k: v for k, v in s.items() if k != "category_name(added)"} for s in segments]
+    assert len(result.segments) == len(expected)
+    for got, want in zip(result.segments, expected):  # float32 scores: equal to rounding (thread count)
+        assert got == pytest.approx(want, rel=1e-6)
 
 
 @pytest.mark.parametrize("name", SCENES)

@@ -23,6 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pano3d.heads.mask_decoder import FFNLayer, MaskEmbedMlp
+
 
 def sine_position_embedding(h: int, w: int, num_feats: int, device=None) -> torch.Tensor:
     """(h*w, 2*num_feats) normalised 2-D sine embedding, [y features | x features], row-major
@@ -57,31 +59,6 @@ class _AttentionLayer(nn.Module):
         return self.norm(x + out)
 
 
-class _FFNLayer(nn.Module):
-    def __init__(self, dim: int, ff_dim: int) -> None:
-        super().__init__()
-        self.linear1 = nn.Linear(dim, ff_dim)
-        self.linear2 = nn.Linear(ff_dim, dim)
-        self.norm = nn.LayerNorm(dim)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.norm(x + self.linear2(F.relu(self.linear1(x))))
-
-
-class _MLP(nn.Module):
-    def __init__(self, dim: int, out_dim: int, num_layers: int = 3) -> None:
-        super().__init__()
-        dims = [dim] * num_layers + [out_dim]
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for i, layer in enumerate(self.layers):
-            x = layer(x)
-            if i < len(self.layers) - 1:
-                x = F.relu(x)
-        return x
-
-
 class MaskTransformer(nn.Module):
     def __init__(
         self,
@@ -101,14 +78,14 @@ class MaskTransformer(nn.Module):
         self.cross_attn_layers = nn.ModuleList(
             _AttentionLayer(hidden_dim, num_heads, "multihead_attn") for _ in range(dec_layers)
         )
-        self.ffn_layers = nn.ModuleList(_FFNLayer(hidden_dim, ff_dim) for _ in range(dec_layers))
+        self.ffn_layers = nn.ModuleList(FFNLayer(hidden_dim, ff_dim) for _ in range(dec_layers))
         self.decoder_norm = nn.LayerNorm(hidden_dim)
         self.query_feat = nn.Embedding(num_queries, hidden_dim)
         self.query_embed = nn.Embedding(num_queries, hidden_dim)
         self.level_embed = nn.Embedding(1, hidden_dim)
         self.lang_embed = nn.Linear(hidden_dim, lang_dim)
         self.cls_logit_scale = nn.Parameter(torch.ones([]))
-        self.mask_embed = _MLP(hidden_dim, mask_dim)
+        self.mask_embed = MaskEmbedMlp(hidden_dim, mask_dim)
 
     def heads(
         self,
