@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 
@@ -176,3 +177,16 @@ def test_bfloat16_folder_with_provenance(tmp_path, tiny_model):
         if value.is_floating_point():
             torch.testing.assert_close(got, value.to(torch.bfloat16).float(), rtol=0, atol=0)
     assert model_io.read_provenance(tiny_model.save_pretrained(tmp_path / "plain")) == {}
+
+
+def test_round_trip_with_the_small_model_options(tmp_path):
+    """The optional pixel stem and dense read-outs load back whole (no tensor left on the meta
+    device) and give bit-identical outputs."""
+    torch.manual_seed(0)
+    config = pano3d_preset("tiny_all_to_all")
+    config = dataclasses.replace(config, head=dataclasses.replace(config.head, stem_channels=8, dense_aux=True))
+    model = Pano3D(config).eval()
+    loaded = Pano3D.from_pretrained(model.save_pretrained(tmp_path / "model")).eval()
+    with torch.no_grad():
+        a, b = model.forward_all(IMAGES), loaded.forward_all(IMAGES)
+    assert torch.equal(a.segmentation.mask_logits, b.segmentation.mask_logits)

@@ -54,15 +54,18 @@ class PixelStem(nn.Module):
         for projection in (self.project8, self.project4):
             nn.init.zeros_(projection.weight)
             nn.init.zeros_(projection.bias)
-        self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, images: torch.Tensor, sizes: list[tuple[int, int]]) -> list[torch.Tensor]:
         """sizes: [(h8, w8), (h4, w4)], the grids of the two upscaler stages."""
         if len(sizes) != 2:
             raise ValueError(f"PixelStem gives two skip maps (stride 8, stride 4); {len(sizes)} sizes asked")
         B, N = images.shape[:2]
-        x = (images.flatten(0, 1).to(self.mean.dtype) - self.mean) / self.std
+        # constants, not buffers: a model built on the meta device and filled from a folder
+        # would leave non-persistent buffers without values
+        dtype = self.stride2[0].weight.dtype
+        mean = torch.tensor(_MEAN, dtype=dtype, device=images.device).view(1, 3, 1, 1)
+        std = torch.tensor(_STD, dtype=dtype, device=images.device).view(1, 3, 1, 1)
+        x = (images.flatten(0, 1).to(dtype) - mean) / std
         map4 = self.stride4(self.stride2(x))
         map8 = self.stride8(map4)
         out = []
