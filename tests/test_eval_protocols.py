@@ -173,3 +173,18 @@ def test_depth_at_a_lower_resolution_keeps_frames_and_pixel_centres():
     coarse.confidence = coarse.confidence[:, ::2, ::2]
     stats = iggt_scene(gt, coarse, IggtOptions())
     assert stats["alignment"]["degenerate"] is False
+
+
+def test_iggt_confidence_ranks_the_points_by_their_3d_error():
+    gt = make_plane_scene()
+    pred = perfect_prediction(gt)
+    rng = np.random.default_rng(0)
+    noise = rng.exponential(0.05, gt.depth.shape)
+    pred.points = pred.points + noise[..., None] * np.array([0.0, 0.0, 1.0]) * gt.depth[..., None]
+    pred.confidence = 1.0 / (1.0 + noise)  # exact ranking: highest confidence = smallest error
+    stats = iggt_scene(gt, pred, IggtOptions(align=False))["confidence"]
+    assert stats["auroc"] == pytest.approx(1.0) and stats["ause"] == pytest.approx(0.0, abs=1e-12)
+    assert stats["curve"][0] == pytest.approx(noise.mean(), rel=1e-6)
+    pred.confidence = rng.random(gt.depth.shape)  # no information
+    stats = iggt_scene(gt, pred, IggtOptions(align=False))["confidence"]
+    assert 0.4 < stats["auroc"] < 0.6 and stats["ause"] > 0

@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from pano3d.layers import efficientnet_lite
 from pano3d.train.config import TrainConfig
 from pano3d.train.logging import read_log
 from pano3d.train.trainer import Trainer
@@ -92,6 +93,17 @@ def test_init_from_keeps_the_head_only_when_its_config_matches(tmp_path):
     assert changed.config.head.feature_mode == "E" and changed.head.bridge.feature_mode == "E"
     for name, value in first.backbone.state_dict().items():
         torch.testing.assert_close(changed.backbone.state_dict()[name], value, rtol=0, atol=0)
+    # "matching": a head that adds the image branch keeps every trained tensor of the old head and
+    # starts the branch's CNN from ImageNet
+    override = {"head": {"image_backbone": "efficientnet_lite0"}}
+    grow = Pano3DTaskConfig(init_from=str(folder), init_head="matching", model_overrides=override, **options)
+    task = Pano3DTask(grow)
+    grown = task.build_model().model
+    for name, value in first.head.state_dict().items():
+        torch.testing.assert_close(grown.head.state_dict()[name], value, rtol=0, atol=0)
+    if efficientnet_lite.EfficientnetLite0ModelFile is not None:
+        imagenet = efficientnet_lite.imagenet_lite0_state_dict()
+        torch.testing.assert_close(grown.head.image_features.net.state_dict(), imagenet, rtol=0, atol=0)
 
 
 @pytest.mark.slow

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pano3d.eval.confidence import confidence_ranking
 from pano3d.eval.depth import multi_view_depth_metrics, per_view_depth_metrics
 from pano3d.eval.instance_ap import InstanceEvalSpec, match_scene
 from pano3d.eval.matched_instances import matched_instances, per_frame_matched_instances
@@ -254,6 +255,15 @@ def aligned_points(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOption
     return sim3.apply(points), {"scale": sim3.scale, "degenerate": sim3.degenerate}
 
 
+def _relative_point_errors(gt: SceneGroundTruth, points: np.ndarray) -> np.ndarray:
+    """(N, h, w) || point - GT point || / GT depth at the points' resolution (NaN without GT)."""
+    depth, intrinsics = depth_at_resolution(gt, points.shape[1:3])
+    gt_points = lift_depth(depth, intrinsics, gt.poses)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        errors = np.linalg.norm(points - gt_points, axis=-1) / depth
+    return np.where(depth > 0, errors, np.nan)
+
+
 def iggt_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOptions | None = None) -> dict:
     """IGGT statistics of one scene: per-frame depth values, 2D confusion and voxel counts."""
     opts = opts or IggtOptions()
@@ -281,8 +291,12 @@ def iggt_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOptions | 
         out["confusion_2d"] = confusion_matrix(
             gt.semantic, _resize_to_gt(semantic, gt), gt.class_ids
         ).tolist()
-    if semantic is not None and pred.points is not None:
+    points = alignment = None
+    if pred.points is not None:
         points, alignment = aligned_points(gt, pred, opts)
+        if pred.confidence is not None:
+            out["confidence"] = confidence_ranking(_relative_point_errors(gt, points), pred.confidence)
+    if semantic is not None and points is not None:
         gt_points = lift_depth(gt.depth, gt.intrinsics, gt.poses)
         gt_valid = (gt.depth > 0) & np.isfinite(gt_points).all(axis=-1)
         sem = (

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from pano3d.errors import UserError
+from pano3d.eval.confidence import aggregate_confidence
 from pano3d.eval.instance_ap import InstanceEvalSpec, InstanceMatchStats, summarize
 from pano3d.eval.reference import reference_lines, references_for
 from pano3d.eval.semantic import folder_miou_from_confusion, semantic_metrics
@@ -103,6 +104,10 @@ def iggt_metrics(stats: list[dict], classes: dict) -> dict:
         # panoptic-lifting's folder mIoU (rare classes and unpredicted pixels dropped), same pooled pixels
         out["miou2d_pl_folders"] = folder_miou_from_confusion(confusion_2d)[0]
         out["classes_2d"] = block["classes"]
+    with_confidence = [s["confidence"] for s in stats if s.get("confidence")]
+    if with_confidence:
+        out["confidence"] = aggregate_confidence(with_confidence)
+        out["confidence_auroc"] = out["confidence"]["auroc"]
     with_voxel = [s["voxel"] for s in stats if "voxel" in s]
     if with_voxel:
         counts = VoxelCounts(
@@ -215,7 +220,7 @@ def format_table(report: dict) -> str:
         "unite": [("miou3d", 100), ("macc3d", 100), ("ap", 100), ("ap50", 100), ("ap25", 100)],
         "iggt": [("depth_abs_rel", 1), ("depth_inlier_103", 1), ("depth_delta_125", 1), ("mvd_abs_rel", 1),
                  ("mvd_inlier_103", 1), ("miou2d", 100), ("macc2d", 100), ("matched_miou", 100),
-                 ("matched_macc", 100), ("miou3d_voxel", 100)],
+                 ("matched_macc", 100), ("miou3d_voxel", 100), ("confidence_auroc", 100)],
         "pq": [("pq", 100), ("sq", 100), ("rq", 100)],
     }  # fmt: skip
 

@@ -78,8 +78,14 @@ class FeatureBridge(nn.Module):
         self.upscaler = PixelShuffleUpscaler(hidden_dim, mask_dim)
 
     def forward(
-        self, enc_features: torch.Tensor, dec_features: torch.Tensor, skips: list[torch.Tensor] | None = None
+        self,
+        enc_features: torch.Tensor,
+        dec_features: torch.Tensor,
+        skips: list[torch.Tensor] | None = None,
+        token_addition: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """skips: see `PixelShuffleUpscaler`; token_addition (B, N, h, w, hidden_dim): added to G_i
+        (`ImageFeatureBranch`); None for both is the paper's bridge."""
         if enc_features.shape[:-1] != dec_features.shape[:-1]:
             raise ValueError(
                 f"encoder features {tuple(enc_features.shape)} and decoder features "
@@ -91,4 +97,6 @@ class FeatureBridge(nn.Module):
         if "F" in self.feature_mode:
             parts.append(scale_gradient(dec_features, self.grad_scale))
         tokens = self.mlp(torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0])
+        if token_addition is not None:
+            tokens = tokens + token_addition.to(tokens.dtype)
         return tokens, self.upscaler(tokens, skips)

@@ -29,6 +29,8 @@ class HeadConfig:
     frame_embedding: add a learned per-frame embedding to the tokens (off: frames are a set).
     stem_channels: width of the optional convolutional stem whose stride-8 / stride-4 maps are
                    added to the upscaler stages (`heads.pixel_stem`; 0 = off, the paper's head).
+    image_backbone: "" (off, the paper's head) or "efficientnet_lite0": a CNN whose features are
+                   added to the bridge tokens and the upscaler stages (`heads.image_features`).
     dense_aux:     add per-pixel class / instance-embedding read-outs of the mask features
                    (`heads.dense_aux`), used by the dense auxiliary losses (off in the paper).
     dense_embed_dim: width of the per-pixel instance embedding of `dense_aux`.
@@ -54,6 +56,7 @@ class HeadConfig:
     frame_embedding: bool = False
     max_frames: int = 256
     stem_channels: int = 0
+    image_backbone: str = ""
     dense_aux: bool = False
     dense_embed_dim: int = 16
 
@@ -65,6 +68,11 @@ class HeadConfig:
                 raise UserError(f"head config: {key} must be >= 1, got {getattr(self, key)}")
         if self.stem_channels < 0:
             raise UserError(f"head config: stem_channels must be >= 0 (0 = off), got {self.stem_channels}")
+        if self.image_backbone not in ("", "efficientnet_lite0"):
+            raise UserError(
+                "head config: image_backbone must be '' (off) or 'efficientnet_lite0', "
+                f"got {self.image_backbone!r}"
+            )
         if self.dense_embed_dim < 1:
             raise UserError(f"head config: dense_embed_dim must be >= 1, got {self.dense_embed_dim}")
         if self.dense_aux and self.class_head != "text":

@@ -9,6 +9,7 @@ from pano3d.heads.bridge import FeatureBridge
 from pano3d.heads.class_head import DenseClassHead, TextClassHead
 from pano3d.heads.config import HeadConfig
 from pano3d.heads.dense_aux import DenseAuxHead
+from pano3d.heads.image_features import ImageFeatureBranch
 from pano3d.heads.mask_decoder import MaskDecoder, SegmentationOutput
 from pano3d.heads.pixel_stem import PixelStem
 
@@ -16,7 +17,8 @@ from pano3d.heads.pixel_stem import PixelStem
 class Pano3DHead(nn.Module):
     """E (B, N, h, w, enc_dim), F (B, N, h, w, dec_dim) [, queries (B, K, D)] -> SegmentationOutput.
 
-    With the optional stem (`config.stem_channels`) the head also reads the images (B, N, 3, H, W);
+    With the optional stem (`config.stem_channels`) or image branch (`config.image_backbone`) the
+    head also reads the images (B, N, 3, H, W);
     with `config.dense_aux` it adds per-pixel read-outs of the mask features in training mode.
     """
 
@@ -50,6 +52,11 @@ class Pano3DHead(nn.Module):
             config.max_frames,
         )
         self.stem = PixelStem(config.stem_channels, config.mask_dim) if config.stem_channels else None
+        self.image_features = None
+        if config.image_backbone:
+            self.image_features = ImageFeatureBranch(
+                config.hidden_dim, config.mask_dim, config.image_backbone
+            )
         self.dense_aux = None
         if config.dense_aux:
             self.dense_aux = DenseAuxHead(config.mask_dim, config.text_dim, config.dense_embed_dim)
@@ -58,13 +65,19 @@ class Pano3DHead(nn.Module):
         self, enc_features: torch.Tensor, dec_features: torch.Tensor, images: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """-> bridge tokens G (B, N, h, w, D) and mask features M (B, N, 4h, 4w, mask_dim)."""
-        skips = None
+        skips = token_addition = None
+        if self.stem is None and self.image_features is None:
+            return self.bridge(enc_features, dec_features)
+        if images is None:
+            raise ValueError("this head reads the images (pixel stem / image features): pass (B, N, 3, H, W)")
+        h, w = enc_features.shape[2:4]
+        sizes = self.bridge.upscaler.stage_sizes(h, w)
         if self.stem is not None:
-            if images is None:
-                raise ValueError("this head has a pixel stem: pass the images (B, N, 3, H, W)")
-            h, w = enc_features.shape[2:4]
-            skips = self.stem(images, self.bridge.upscaler.stage_sizes(h, w))
-        return self.bridge(enc_features, dec_features, skips)
+            skips = self.stem(images, sizes)
+        if self.image_features is not None:
+            token_addition, image_skips = self.image_features(images, (h, w), sizes)
+            skips = image_skips if skips is None else [a + b for a, b in zip(skips, image_skips)]
+        return self.bridge(enc_features, dec_features, skips, token_addition)
 
     def dense_outputs(self, mask_features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """M (B, N, h4, w4, mask_dim) -> per-pixel class logits (B, N, h4, w4, C), instance

@@ -60,7 +60,7 @@ def _camera_flag(compute_cameras: bool) -> dict[str, bool]:
     return {"compute_cameras": True} if compute_cameras else {}
 
 
-PARAMETER_GROUPS = ("encoder", "geometry_decoder", "bridge", "segmentation")
+PARAMETER_GROUPS = ("encoder", "geometry_decoder", "bridge", "segmentation", "image_features")
 
 
 class Pano3D(nn.Module):
@@ -96,12 +96,14 @@ class Pano3D(nn.Module):
         in that order): `encoder` (the frozen monocular encoder), `geometry_decoder` (the rest
         of the backbone: geometry decoder, 3D heads, register tokens), `bridge` (the feature
         bridge and upscaler, with the optional pixel stem and dense read-outs) and `segmentation`
-        (mask decoder and class head). Every parameter is in exactly one group."""
+        (mask decoder and class head), `image_features` (the optional pretrained CNN branch of
+        `HeadConfig.image_backbone`, empty without it). Every parameter is in exactly one group."""
         encoder = {id(p) for p in self.encoder_parameters()}
         owners = [
             (self.head, "bridge"),  # stem and dense read-outs; bridge and decoder are set below
             (self.head.bridge, "bridge"),
             (self.head.decoder, "segmentation"),
+            *([(self.head.image_features, "image_features")] if self.head.image_features is not None else []),
             (self.backbone, "geometry_decoder"),
         ]
         group_of = {id(p): group for module, group in owners for p in module.parameters()}

@@ -64,7 +64,7 @@ from pano3d.train.task import Split, StepOutput
 logger = logging.getLogger(__name__)
 Stage = Literal["dense", "geometry", "joint", "semantic"]
 # model parameter groups with their own optimiser settings (config keys optim.groups.<name>)
-TRAINED_GROUPS = ("encoder", "bridge", "segmentation", "geometry_decoder")
+TRAINED_GROUPS = ("encoder", "bridge", "segmentation", "geometry_decoder", "image_features")
 # dataset -> the class set its reader maps labels to
 _REAL_CLASS_SETS = {
     "scannet": lambda cfg: cfg.scannet.classes,
@@ -90,6 +90,10 @@ class SynthDataConfig:
 class Pano3DTaskConfig:
     """model: a Pano3D preset name; model_overrides: keys of Pano3DConfig replaced on top of it.
     init_from: a model folder (Pano3D or backbone-only) whose weights start the run.
+    init_head: when the folder's head config differs from the requested one, "fresh" initialises the
+        requested head anew (the E / F / gamma ablations), "matching" keeps every head tensor whose
+        name and shape match (e.g. to add an image branch to a trained head).
+    A head with `image_backbone` starts that CNN from its ImageNet weights unless init_from has it.
     text_encoder / text_template: the text space of the class matrix C (see pano3d.text).
     """
 
@@ -97,6 +101,7 @@ class Pano3DTaskConfig:
     model: str = "tiny"
     model_overrides: dict[str, Any] = field(default_factory=dict)
     init_from: str = ""
+    init_head: Literal["fresh", "matching"] = "fresh"
     text_encoder: str = "minilm"
     text_template: str = "{}"
     losses: LossConfig = field(default_factory=LossConfig)
@@ -205,7 +210,10 @@ class Pano3DTask:
         cfg.head.text_template = self.config.text_template
         if cfg.head.class_head == "text":
             cfg.head.text_dim = int(embed_texts(names[:1], self.config.text_encoder).shape[1])
-        model = self._initial_model(cfg) if self.config.init_from else Pano3D(cfg)
+        model, head_loaded = self._initial_model(cfg) if self.config.init_from else (Pano3D(cfg), set())
+        branch_loaded = any(k.startswith("image_features.") for k in head_loaded)
+        if model.head.image_features is not None and not branch_loaded:
+            model.head.image_features.load_imagenet()
         if cfg.head.class_head == "text":
             embeddings = embed_texts(names, self.config.text_encoder, self.config.text_template)
             model.set_class_embeddings(
@@ -222,25 +230,30 @@ class Pano3DTask:
             model.head.decoder.requires_grad_(False)  # not run in this stage
         return TwoPhaseModel(model, self.config.stage, self.config.dense_encoder_only)
 
-    def _initial_model(self, cfg: Pano3DConfig) -> Pano3D:
-        """The model that `init_from` starts: its backbone (sizes and weights) always; its head
-        weights only when the folder's head config equals the requested one (else, e.g. for the
-        E / F / gamma ablations, the requested head is freshly initialised)."""
+    def _initial_model(self, cfg: Pano3DConfig) -> tuple[Pano3D, set[str]]:
+        """The model that `init_from` starts and the names of the head tensors it took from there:
+        its backbone (sizes and weights) always; its head weights when the folder's head config
+        equals the requested one, else per `init_head` (none, or those that match)."""
         source = Pano3D.from_pretrained(self.config.init_from, head=cfg.head)
         wanted = dataclasses.replace(
             source.config, head=cfg.head, freeze_encoder=cfg.freeze_encoder, freeze_decoder=cfg.freeze_decoder
         )
         if source.config.head == cfg.head:
             source.config = wanted
-            return source
-        logger.warning(
-            "init_from %s: its head config differs from the requested one; the head is freshly "
-            "initialised, the backbone weights are loaded",
-            self.config.init_from,
-        )
+            return source, set(source.head.state_dict())
         model = Pano3D(wanted)
         model.backbone.load_state_dict(source.backbone.state_dict())
-        return model
+        kept: set[str] = set()
+        if self.config.init_head == "matching":
+            target, available = model.head.state_dict(), source.head.state_dict()
+            kept = {k for k, v in available.items() if k in target and target[k].shape == v.shape}
+            model.head.load_state_dict({k: available[k] for k in kept}, strict=False)
+        logger.warning(
+            "init_from %s: its head config differs from the requested one; backbone weights loaded, "
+            "%d of %d head tensors kept (init_head=%s), the rest freshly initialised",
+            self.config.init_from, len(kept), len(model.head.state_dict()), self.config.init_head,
+        )  # fmt: skip
+        return model, kept
 
     def _classes(self) -> tuple[list[str], list[bool]]:
         """The class list of the training data: the procedural classes, or the real dataset's set."""
