@@ -4,7 +4,10 @@
 # L = lambda_geo * L_geo + L_sem (+ the dense auxiliary losses), two-phase memory training (4 update
 # views of 8), the Hungarian set loss on 1024 points per mask, the head at 1e-3 with warm-up, one
 # clipping norm per parameter group; the encoder keeps training slowly (the paper freezes a
-# pretrained one; ours has seen only phases A and B).
+# pretrained one; ours has seen only phases A and B). The head adds the ImageNet EfficientNet-Lite0
+# branch (`head.image_backbone`): a frozen-feature probe of it reached 41 % held-out dense mIoU where
+# the phase-A encoder's own dense head stopped at 19.9 % (docs/results.md); the phase-B head tensors
+# are kept (init_head: matching) and the branch's projections start at zero.
 run_dir: runs/synth_v2_phase_c
 steps: 2000
 seed: 2
@@ -18,9 +21,10 @@ task:
     stage: joint
     model: small
     init_from: training/synth_v2/phase_b
+    init_head: matching
     model_overrides:
       freeze_encoder: false
-      head: {stem_channels: 32, dense_aux: true}
+      head: {stem_channels: 32, dense_aux: true, image_backbone: efficientnet_lite0}
     losses:
       lambda_geo: 10.0
       set_criterion: {num_points: 1024, match_num_points: 1024}
@@ -52,6 +56,7 @@ optim:
     geometry_decoder: {lr: 1.0e-4, weight_decay: 0.05}
     bridge: {lr: 5.0e-4, weight_decay: 0.05}
     segmentation: {lr: 1.0e-3, weight_decay: 0.05}
+    image_features: {lr: 1.0e-4, weight_decay: 0.01}
 schedule:
   kind: cosine
   warmup_steps: 200
