@@ -7,7 +7,7 @@ import math
 import torch
 
 from pano3d.backbones.all_to_all.decoder import patch_positions
-from pano3d.backbones.all_to_all.heads import LinearPts3d, svd_orthogonalize
+from pano3d.backbones.all_to_all.point_camera_heads import LinearPts3d, svd_orthogonalize
 from pano3d.layers.rope2d import RoPE2D
 from pano3d.layers.rope2d_positions import PositionsRoPE2D, RoPE2DPositions
 

@@ -10,7 +10,7 @@ import torch
 from safetensors.torch import load_file
 
 from pano3d.backbones.online import Memory, OnlineBackbone, online_preset, select_views
-from pano3d.backbones.online.head import postprocess_raw
+from pano3d.backbones.online.pointmap_head import postprocess_raw
 from pano3d.convert.must3r import config_from_constructors
 from pano3d.geometry.cameras import camera_poses_from_pointmaps, estimate_focal
 

@@ -6,8 +6,8 @@ import torch
 
 from pano3d.heads.bridge import PixelShuffleUpscaler
 from pano3d.heads.config import HeadConfig
-from pano3d.heads.head import Pano3DHead
 from pano3d.heads.pixel_stem import PixelStem
+from pano3d.heads.segmentation_head import Pano3DHead
 
 
 def test_stem_shapes_for_patch_16_and_patch_14_grids():

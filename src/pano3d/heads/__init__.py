@@ -4,9 +4,9 @@ from pano3d.heads.bridge import FeatureBridge, PixelShuffleUpscaler, pixel_shuff
 from pano3d.heads.class_head import DenseClassHead, TextClassHead
 from pano3d.heads.config import HeadConfig
 from pano3d.heads.grad_scale import scale_gradient
-from pano3d.heads.head import Pano3DHead
 from pano3d.heads.mask_decoder import MaskDecoder, SegmentationOutput, attention_block_mask
 from pano3d.heads.position import sine_position_encoding
+from pano3d.heads.segmentation_head import Pano3DHead
 
 __all__ = [
     "DenseClassHead",

@@ -19,7 +19,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from pano3d.backbones.online.head import postprocess_raw
+from pano3d.backbones.online.pointmap_head import postprocess_raw
 from pano3d.classes import load_class_set
 from pano3d.errors import UserError
 from pano3d.inference.inputs import InputFrames

@@ -21,8 +21,8 @@ from types import SimpleNamespace
 import torch
 from torch import nn
 
-from pano3d.backbones.online.head import postprocess_raw
 from pano3d.backbones.online.offline import encode_views, official_keyframes
+from pano3d.backbones.online.pointmap_head import postprocess_raw
 from pano3d.inference.panst3r import DEFAULT_RESOLUTION, text_encoder_spec
 from pano3d.panst3r.inference import build_memory, render_view, stack_order
 from pano3d.panst3r.model import PanSt3R

@@ -26,8 +26,8 @@ from pano3d.backbones.base import GeometryOutput
 from pano3d.backbones.online import OnlineBackbone
 from pano3d.errors import UserError
 from pano3d.heads.class_head import TextClassHead
-from pano3d.heads.head import Pano3DHead
 from pano3d.heads.mask_decoder import SegmentationOutput
+from pano3d.heads.segmentation_head import Pano3DHead
 from pano3d.model.config import Pano3DConfig
 from pano3d.model.io import load_state_into, read_pano3d_folder, save_pano3d
 

@@ -19,7 +19,7 @@ from torch import nn
 from pano3d.backbones.all_to_all.config import AllToAllBackboneConfig
 from pano3d.backbones.all_to_all.decoder import AlternatingDecoder, patch_positions
 from pano3d.backbones.all_to_all.dinov2 import DinoV2Encoder
-from pano3d.backbones.all_to_all.heads import CameraHead, HeadDecoder, LinearPts3d
+from pano3d.backbones.all_to_all.point_camera_heads import CameraHead, HeadDecoder, LinearPts3d
 from pano3d.backbones.base import GeometryOutput
 from pano3d.layers.rope2d_positions import PositionsRoPE2D, RoPE2DPositions
 

@@ -30,8 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pano3d.backbones.online.head import LinearPointmapHead
 from pano3d.backbones.online.memory import Memory, MemoryAppend
+from pano3d.backbones.online.pointmap_head import LinearPointmapHead
 from pano3d.layers.attention import SelfAttention
 from pano3d.layers.mlp import Mlp
 from pano3d.layers.precision import float_stream

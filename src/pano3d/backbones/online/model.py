@@ -25,8 +25,8 @@ from pano3d.backbones.io import load_backbone_folder, load_state_strict, save_ba
 from pano3d.backbones.online.config import OnlineBackboneConfig
 from pano3d.backbones.online.decoder import DecoderGroup, DecoderOutput, MemoryDecoder
 from pano3d.backbones.online.encoder import CroCoEncoder
-from pano3d.backbones.online.head import postprocess_raw
 from pano3d.backbones.online.memory import Memory
+from pano3d.backbones.online.pointmap_head import postprocess_raw
 from pano3d.config import from_dict
 from pano3d.geometry.cameras import camera_poses_from_pointmaps
 from pano3d.layers.rope2d import RoPE2D

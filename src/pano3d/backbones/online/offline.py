@@ -23,10 +23,10 @@ import numpy as np
 import torch
 
 from pano3d.backbones.online.decoder import DecoderGroup
-from pano3d.backbones.online.head import postprocess_raw
 from pano3d.backbones.online.keyframes import linspace_keyframes
 from pano3d.backbones.online.memory import Memory
 from pano3d.backbones.online.model import OnlineBackbone
+from pano3d.backbones.online.pointmap_head import postprocess_raw
 from pano3d.geometry.cameras import camera_poses_from_pointmaps, estimate_focal
 
 
