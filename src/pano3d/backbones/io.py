@@ -90,6 +90,14 @@ def save_backbone_folder(
     return path
 
 
+def _file_in(folder: Path, name: str, hint: str = "") -> Path:
+    """`folder / name`, which must be a file (else a `UserError` ending in `hint`)."""
+    file = folder / name
+    if not file.is_file():
+        raise UserError(f"model folder {folder} has no {name}{hint}")
+    return file
+
+
 def read_backbone_config(path: str | Path) -> tuple[str, dict[str, Any]]:
     """Read and validate `path/config.json` only -> (architecture, config dict)."""
     path = Path(path)
@@ -100,9 +108,7 @@ def read_backbone_config(path: str | Path) -> tuple[str, dict[str, Any]]:
             f"{path} is not a model folder; expected a folder with {CONFIG_FILE} and {WEIGHTS_FILE} "
             "(convert official checkpoints with 'pano3d convert')"
         )
-    config_path = path / CONFIG_FILE
-    if not config_path.is_file():
-        raise UserError(f"model folder {path} has no {CONFIG_FILE}; is it a pano3d model folder?")
+    config_path = _file_in(path, CONFIG_FILE, "; is it a pano3d model folder?")
     header = read_json(config_path)
     if not isinstance(header, dict) or header.get("format") != MODEL_FORMAT:
         raise UserError(
@@ -141,9 +147,7 @@ def load_backbone_folder(
             f"model folder {path} holds a {architecture!r} backbone, but a {expected_architecture!r} "
             "backbone is needed here"
         )
-    weights_path = path / WEIGHTS_FILE
-    if not weights_path.is_file():
-        raise UserError(f"model folder {path} has no {WEIGHTS_FILE}")
+    weights_path = _file_in(path, WEIGHTS_FILE)
     try:
         state = load_file(str(weights_path), device=str(device))
     except (SafetensorError, OSError, ValueError) as exc:

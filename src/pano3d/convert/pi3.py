@@ -83,6 +83,14 @@ def infer_pi3_config(state: Mapping[str, torch.Tensor], where: str = "checkpoint
     def shape(key: str) -> tuple[int, ...]:
         return tuple(state[key].shape)
 
+    def stack(name: str, blocks: str, dim: int, label: str) -> dict[str, int | float]:
+        """depth, heads and MLP ratio of the transformer stack whose blocks are `blocks<i>.`."""
+        return {
+            f"{name}_depth": _count_blocks(state, blocks),
+            f"{name}_num_heads": _heads_for(dim, head_dim, label),
+            f"{name}_mlp_ratio": shape(f"{blocks}0.mlp.fc1.weight")[0] / dim,
+        }
+
     enc_dim = shape("encoder.cls_token")[-1]
     dec_dim = shape("register_token")[-1]
     head_dim = shape("decoder.0.attn.q_norm.weight")[0]
@@ -97,21 +105,15 @@ def infer_pi3_config(state: Mapping[str, torch.Tensor], where: str = "checkpoint
         patch_size=shape("encoder.patch_embed.proj.weight")[-1],
         pos_embed_grid=grid,
         enc_embed_dim=enc_dim,
-        enc_depth=_count_blocks(state, "encoder.blocks."),
-        enc_num_heads=_heads_for(enc_dim, head_dim, "encoder"),
-        enc_mlp_ratio=shape("encoder.blocks.0.mlp.fc1.weight")[0] / enc_dim,
+        **stack("enc", "encoder.blocks.", enc_dim, "encoder"),
         enc_num_register_tokens=0 if registers is None else registers.shape[1],
         enc_layer_scale_init=1.0 if has_layer_scale else 0.0,
         dec_embed_dim=dec_dim,
-        dec_depth=_count_blocks(state, "decoder."),
-        dec_num_heads=_heads_for(dec_dim, head_dim, "decoder"),
-        dec_mlp_ratio=shape("decoder.0.mlp.fc1.weight")[0] / dec_dim,
+        **stack("dec", "decoder.", dec_dim, "decoder"),
         dec_num_register_tokens=shape("register_token")[2],
         dec_layer_scale_init=0.01 if dec_has_layer_scale else 0.0,
         head_embed_dim=head_embed_dim,
-        head_depth=_count_blocks(state, "point_decoder.blocks."),
-        head_num_heads=_heads_for(head_embed_dim, head_dim, "head decoders"),
-        head_mlp_ratio=shape("point_decoder.blocks.0.mlp.fc1.weight")[0] / head_embed_dim,
+        **stack("head", "point_decoder.blocks.", head_embed_dim, "head decoders"),
         point_out_dim=shape("point_decoder.linear_out.weight")[0],
         camera_out_dim=shape("camera_decoder.linear_out.weight")[0],
     )

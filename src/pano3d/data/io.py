@@ -51,21 +51,25 @@ def read_depth_png(path: str | Path, scale: float = DEPTH_SCALE) -> np.ndarray:
     return (read_uint_png(path) / scale).astype(np.float32)
 
 
-def read_matrix_txt(path: str | Path, shape: tuple[int, int] = (4, 4)) -> np.ndarray:
-    """Whitespace-separated matrix text file (ScanNet pose / intrinsic) -> float64 array of `shape`."""
+def read_matrix_txt(
+    path: str | Path, shape: tuple[int, int] | None = (4, 4), allow_nonfinite: bool = False
+) -> np.ndarray:
+    """Whitespace-separated matrix text file (ScanNet pose / intrinsic) -> float64 array of `shape`
+    (None: a 3x3 or a 4x4 matrix). Non-finite values (lost tracking) are an error unless allowed."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"missing file {path}; the scene folder is incomplete (regenerate or re-export it)")
+    wanted = "3x3 or 4x4" if shape is None else f"{shape[0]}x{shape[1]}"
     try:
         values = [float(v) for v in path.read_text(encoding="utf-8").split()]
     except (ValueError, UnicodeDecodeError):
-        raise UserError(f"{path}: expected {shape[0]}x{shape[1]} numbers separated by spaces") from None
-    if len(values) != shape[0] * shape[1]:
-        raise UserError(
-            f"{path}: expected {shape[0] * shape[1]} numbers ({shape[0]}x{shape[1]}), got {len(values)}"
-        )
-    matrix = np.array(values, dtype=np.float64).reshape(shape)
-    if not np.isfinite(matrix).all():
+        raise UserError(f"{path}: expected {wanted} numbers separated by spaces") from None
+    sizes = {9: (3, 3), 16: (4, 4)} if shape is None else {shape[0] * shape[1]: shape}
+    if len(values) not in sizes:
+        counts = " or ".join(str(n) for n in sizes)
+        raise UserError(f"{path}: expected {counts} numbers ({wanted}), got {len(values)}")
+    matrix = np.array(values, dtype=np.float64).reshape(sizes[len(values)])
+    if not allow_nonfinite and not np.isfinite(matrix).all():
         raise UserError(
             f"{path}: contains non-finite values (nan / inf); ScanNet marks lost tracking this way"
         )

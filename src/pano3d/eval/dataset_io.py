@@ -27,10 +27,10 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from pano3d.classes import load_class_set
 from pano3d.classes.class_set import BUILTIN_NAMES
+from pano3d.data.io import DEPTH_SCALE, read_matrix_txt, read_uint_png
 from pano3d.errors import UserError
 from pano3d.eval.scene import SceneGroundTruth, ScenePrediction
 from pano3d.geometry.arrays import nearest_resize
@@ -54,30 +54,6 @@ def list_scenes(data_dir: Path) -> list[Path]:
     if not scenes:
         raise UserError(f"no scene folders (with a depth/ subfolder) in {data_dir}")
     return scenes
-
-
-def _read_png(path: Path) -> np.ndarray:
-    try:
-        with Image.open(path) as img:
-            return np.asarray(img).astype(np.int64)
-    except FileNotFoundError:
-        raise UserError(f"missing file {path}") from None
-    except OSError as exc:
-        raise UserError(f"cannot read image {path}: {exc}") from None
-
-
-def _read_matrix(path: Path, rows: int | None = None) -> np.ndarray:
-    try:
-        values = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except FileNotFoundError:
-        raise UserError(f"missing file {path}") from None
-    except ValueError as exc:
-        raise UserError(f"{path}: not a whitespace-separated matrix ({exc})") from None
-    if values.shape not in ((3, 3), (4, 4)) or (rows == 4 and values.shape != (4, 4)):
-        raise UserError(
-            f"{path}: expected a {'4x4' if rows == 4 else '3x3 or 4x4'} matrix, got {values.shape}"
-        )
-    return values
 
 
 def _disk_offset(class_ids) -> int:
@@ -146,21 +122,18 @@ def read_scene(scene_dir: Path, classes_override: str | None = None) -> SceneGro
     if not stems:
         raise UserError(f"{scene_dir / 'depth'} holds no .png depth maps")
     class_ids, class_names, thing_ids, offset = _class_info(scene_dir, classes_override)
-    depth = np.stack([_read_png(scene_dir / "depth" / f"{s}.png") for s in stems]).astype(np.float64) / 1000.0
+    depth = np.stack([read_uint_png(scene_dir / "depth" / f"{s}.png") for s in stems]).astype(np.float64)
+    depth /= DEPTH_SCALE
     size = depth.shape[1:]
-    poses = np.stack([_read_matrix(scene_dir / "pose" / f"{s}.txt", rows=4) for s in stems])
+    poses = np.stack([read_matrix_txt(scene_dir / "pose" / f"{s}.txt", allow_nonfinite=True) for s in stems])
     shared = scene_dir / "intrinsic" / "intrinsic_depth.txt"
-    intrinsics = np.stack(
-        [
-            _read_matrix(shared if shared.is_file() else scene_dir / "intrinsic" / f"{s}.txt")[:3, :3]
-            for s in stems
-        ]
-    )
+    k_paths = [shared if shared.is_file() else scene_dir / "intrinsic" / f"{s}.txt" for s in stems]
+    intrinsics = np.stack([read_matrix_txt(path, shape=None)[:3, :3] for path in k_paths])
 
     def label_maps(folder: str) -> np.ndarray:
         maps = []
         for s in stems:
-            values = _read_png(scene_dir / folder / f"{s}.png")
+            values = read_uint_png(scene_dir / folder / f"{s}.png")
             maps.append(nearest_resize(values, size))
         return np.stack(maps)
 

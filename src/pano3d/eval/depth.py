@@ -143,29 +143,34 @@ def _collect(gt: np.ndarray, pred: np.ndarray, scales: np.ndarray, nonfinite: st
     )
 
 
-def per_view_depth_metrics(
+def depth_metrics(
     gt_depth: np.ndarray,
     pred_depth: np.ndarray,
     gt_percentile_cut: float | None = None,
     percentile_over: str = "map",
     nonfinite: str = "iggt",
+    scale: str = "per_view",
 ) -> DepthMetrics:
-    """Per-frame median-scaled AbsRel / Inlier<1.03 / delta<1.25. gt_depth (N, H, W) m (<= 0 = invalid),
-    pred (N, h, w). Options: module docstring."""
+    """Median-scaled AbsRel / Inlier<1.03 / delta<1.25 per frame. gt_depth (N, H, W) m (<= 0 = invalid),
+    pred (N, h, w). scale: "per_view" (one median ratio per frame) or "sequence" (MVD: one ratio of the
+    pooled valid pixels of all frames). Other options: module docstring."""
     gt, pred = _prepare(gt_depth, pred_depth, gt_percentile_cut, percentile_over, nonfinite)
-    scales = np.array([_median_ratio(g[g > 0], p[g > 0], nonfinite) for g, p in zip(gt, pred)], np.float64)
+    if scale == "per_view":
+        ratios = [_median_ratio(g[g > 0], p[g > 0], nonfinite) for g, p in zip(gt, pred)]
+        scales = np.array(ratios, np.float64)
+    elif scale == "sequence":
+        valid = gt > 0
+        scales = np.full(len(gt), _median_ratio(gt[valid], pred[valid], nonfinite))
+    else:
+        raise ValueError(f"scale must be 'per_view' or 'sequence', got {scale!r}")
     return _collect(gt, pred, scales, nonfinite)
 
 
-def multi_view_depth_metrics(
-    gt_depth: np.ndarray,
-    pred_depth: np.ndarray,
-    gt_percentile_cut: float | None = None,
-    percentile_over: str = "map",
-    nonfinite: str = "iggt",
-) -> DepthMetrics:
-    """MVD: one median scale for the whole sequence (pooled valid pixels), then per-frame metrics."""
-    gt, pred = _prepare(gt_depth, pred_depth, gt_percentile_cut, percentile_over, nonfinite)
-    valid = gt > 0
-    scale = _median_ratio(gt[valid], pred[valid], nonfinite)
-    return _collect(gt, pred, np.full(len(gt), scale), nonfinite)
+def per_view_depth_metrics(gt_depth: np.ndarray, pred_depth: np.ndarray, *options, **named) -> DepthMetrics:
+    """`depth_metrics` with one median scale per frame (the options of `depth_metrics`)."""
+    return depth_metrics(gt_depth, pred_depth, *options, **named, scale="per_view")
+
+
+def multi_view_depth_metrics(gt_depth: np.ndarray, pred_depth: np.ndarray, *options, **named) -> DepthMetrics:
+    """MVD: `depth_metrics` with one median scale for the whole sequence (pooled valid pixels)."""
+    return depth_metrics(gt_depth, pred_depth, *options, **named, scale="sequence")

@@ -1,12 +1,12 @@
-"""The online loop shared by whole-sequence prediction and streaming: keyframes -> update -> render.
+"""The model-level steps of the online loop (`backbones.online.loop.run_online_loop`).
 
+Whole-sequence prediction and streaming plug these two steps into the loop that the official
+MUSt3R offline sequence (`backbones.online.offline`) also runs:
 1. `update_keyframes`: the keyframes (linspace, `backbones.online.keyframes`) fill the geometric
    memory and refine the object queries in one update pass.
 2. `render_chunk`: any frames are rendered against that memory, starting from the keyframe query
    state, so query k is the same instance in every chunk; chunks are independent of each other.
 The class of each query is read from the update pass (known before any frame is rendered).
-The official MUSt3R offline sequence (`backbones.online.offline`) batches its memory updates the
-official way and shares the keyframe rule (`rounding="floor"`) rather than this loop.
 """
 
 from __future__ import annotations

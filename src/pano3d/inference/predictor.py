@@ -20,6 +20,7 @@ import torch
 from tqdm import tqdm
 
 from pano3d.backbones.online.keyframes import linspace_keyframes
+from pano3d.backbones.online.loop import frame_chunks, run_online_loop
 from pano3d.classes import load_class_set
 from pano3d.errors import UserError
 from pano3d.geometry.cameras import default_focal, estimate_focal, intrinsics_from_focal
@@ -170,12 +171,17 @@ class Predictor:
         num_frames = images.shape[1]
         keyframes = linspace_keyframes(num_frames, self.options.keyframes)
         notes.append(f"online backbone: {len(keyframes)} keyframes (linspace) of {num_frames} frames")
-        state = update_keyframes(self.model, images[:, keyframes].to(self.device), self._autocast)
+        chunks = frame_chunks(num_frames, self.options.render_chunk)
+        state, rendered = run_online_loop(
+            [keyframes],
+            tqdm(chunks, desc="render", unit="chunk", disable=not self.options.progress),
+            lambda batch, _: update_keyframes(self.model, images[:, batch].to(self.device), self._autocast),
+            lambda frames, state: render_chunk(
+                self.model, images[:, frames.start : frames.stop].to(self.device), state, self._autocast
+            ),
+        )
         geometry_parts, mask_parts = [], []
-        chunks = range(0, num_frames, self.options.render_chunk)
-        for start in tqdm(chunks, desc="render", unit="chunk", disable=not self.options.progress):
-            chunk = images[:, start : start + self.options.render_chunk].to(self.device)
-            out = render_chunk(self.model, chunk, state, self._autocast)
+        for out in rendered:
             geometry_parts.append((out.points, out.local_points, out.conf))
             mask_parts.append(out.mask_logits.to(torch.float16).cpu())
         points = torch.cat([p for p, _, _ in geometry_parts])

@@ -46,6 +46,7 @@ import numpy as np
 import torch
 
 from pano3d.backbones.online.keyframes import linspace_keyframes
+from pano3d.backbones.online.loop import batched, run_online_loop
 from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
 from pano3d.geometry.lifting import reconcile_points
@@ -234,54 +235,37 @@ def stream_predict(
         first = key_items[0][1]
         resolution = options.resolution or model.default_resolution
         size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size, options.crop)
-        with torch.inference_mode():
-            key_tensor = _to_tensor([fit_frame(img, size, options.crop)[0] for _, img in key_items], device)
-            state = update_keyframes(model, key_tensor, precision.autocast)
-        class_logits = state.class_logits.cpu()
-        num_queries = class_logits.shape[0]
-        query_arrays = {"query_class_logits": class_logits.numpy()}  # for `pano3d query` on OUT
-        if state.query_embeddings is not None and model.logit_scale is not None:
-            query_arrays["query_embeddings"] = state.query_embeddings.cpu().numpy()
-            query_arrays["logit_scale"] = np.float32(model.logit_scale)
-        del key_tensor, key_items
 
-        # ------------------------------------------------------------ stream
+        def update(items: list[tuple[str, np.ndarray]], _) -> KeyframeState:
+            key_tensor = _to_tensor([fit_frame(img, size, options.crop)[0] for _, img in items], device)
+            return update_keyframes(model, key_tensor, precision.autocast)
+
         out_dir = Path(out_dir)
         names: list[str] = []
-        used: set[str] = set()
-        instances: dict[int, dict] = {}
         rss_trace: list[tuple[int, float]] = []
         with atomic_dir(out_dir) as tmp:
             frames_dir = tmp / "frames"
             frames_dir.mkdir()
             ply = PlyAppender(tmp / "points.ply") if options.write_ply else None
+            sink = _ChunkSink(
+                model, class_names, is_thing, config, precision, device, frames_dir, ply, options
+            )
             try:
-                batch: list[tuple[str, np.ndarray]] = []
-                done = 0
-
-                def flush(chunk: list[tuple[str, np.ndarray]], done: int) -> int:
-                    """Render, post-process and write one chunk; returns the frames done so far."""
-                    done += _process_chunk(
-                        model, chunk, state, class_logits, class_names, is_thing, config,
-                        precision, device, frames_dir, ply, instances, num_queries, options,
-                    )  # fmt: skip
-                    names.extend(n for n, _ in chunk)
-                    rss_trace.append((done, current_rss_mb()))
+                # keyframes (the update pass, now), then the stream (rendered chunk by chunk as it is read)
+                with torch.inference_mode():
+                    chunks = batched(_fitted_frames(frames, size, options.crop), options.chunk)
+                    state, rendered = run_online_loop([key_items], chunks, update, sink.write)
+                del key_items
+                num_queries = state.class_logits.shape[0]
+                query_arrays = {"query_class_logits": state.class_logits.cpu().numpy()}  # `pano3d query`
+                if state.query_embeddings is not None and model.logit_scale is not None:
+                    query_arrays["query_embeddings"] = state.query_embeddings.cpu().numpy()
+                    query_arrays["logit_scale"] = np.float32(model.logit_scale)
+                for chunk_names in rendered:
+                    names.extend(chunk_names)
+                    rss_trace.append((len(names), current_rss_mb()))
                     if options.on_chunk:
-                        options.on_chunk(done, rss_trace[-1][1])
-                    return done
-
-                for index, item in enumerate(frames):
-                    name, image = _named(item, index)
-                    if name in used:
-                        name = f"{name}_{index:06d}"
-                    used.add(name)
-                    batch.append((name, fit_frame(image, size, options.crop)[0]))
-                    if len(batch) == options.chunk:
-                        done = flush(batch, done)
-                        batch = []
-                if batch:
-                    done = flush(batch, done)
+                        options.on_chunk(len(names), rss_trace[-1][1])
             finally:
                 if ply is not None:
                     ply.close()
@@ -299,7 +283,7 @@ def stream_predict(
                 "is_thing": is_thing.tolist(),
                 "instance_ids": "thing query k -> k + 1; stuff class c -> num_queries + 1 + c; 0 none",
                 "num_queries": num_queries,
-                "instances": [instances[k] for k in sorted(instances)],
+                "instances": [sink.instances[k] for k in sorted(sink.instances)],
                 "num_points": ply.count if ply is not None else None,
                 "seconds": seconds,
                 "peak_rss_mb": peak,
@@ -319,23 +303,56 @@ def stream_predict(
         )
 
 
-def _process_chunk(
-    model, batch, state: KeyframeState, class_logits, class_names, is_thing, config, precision, device,
-    frames_dir: Path, ply: PlyAppender | None, instances: dict, num_queries: int,
-    options: StreamingOptions,
-) -> int:  # fmt: skip
-    """Render, post-process and write one chunk; returns the number of frames written."""
+def _fitted_frames(frames: Iterable, size: tuple[int, int], crop: bool) -> Iterator[tuple[str, np.ndarray]]:
+    """(name, frame fitted to `size`) per item of `frames`, read lazily; repeated names get the index."""
+    used: set[str] = set()
+    for index, item in enumerate(frames):
+        name, image = _named(item, index)
+        if name in used:
+            name = f"{name}_{index:06d}"
+        used.add(name)
+        yield name, fit_frame(image, size, crop)[0]
+
+
+@dataclass
+class _ChunkSink:
+    """What every chunk is rendered with and written to; `instances` gathers the per-instance summary."""
+
+    model: object
+    class_names: list[str]
+    is_thing: np.ndarray
+    config: PostprocessConfig
+    precision: object
+    device: torch.device
+    frames_dir: Path
+    ply: PlyAppender | None
+    options: StreamingOptions
+    instances: dict[int, dict] = field(default_factory=dict)
+
+    def write(self, batch: list[tuple[str, np.ndarray]], state: KeyframeState) -> list[str]:
+        """Render, post-process and write one chunk; returns its frame names."""
+        _process_chunk(batch, state, self)
+        return [name for name, _ in batch]
+
+
+def _process_chunk(batch: list[tuple[str, np.ndarray]], state: KeyframeState, sink: _ChunkSink) -> None:
+    """Render, post-process and write one chunk of (name, (H, W, 3) uint8) frames."""
+    model, config, options, ply = sink.model, sink.config, sink.options, sink.ply
+    class_logits = state.class_logits.cpu()
+    num_queries = class_logits.shape[0]
     images = np.stack([img for _, img in batch])
     height, width = images.shape[1:3]
     with torch.inference_mode():
-        out = render_chunk(model, _to_tensor(list(images), device), state, precision.autocast)
+        out = render_chunk(model, _to_tensor(list(images), sink.device), state, sink.precision.autocast)
         points, local_points, conf = out.points, out.local_points, out.conf
         intrinsics, poses = cameras_from_geometry(local_points, points, conf)
         points, _ = reconcile_points(local_points, points, poses)
         mask_logits = out.mask_logits.float().cpu()
         depth_np = local_points[..., 2].cpu().numpy()
         del out, local_points
-        result = segment_queries(class_logits, mask_logits, (height, width), class_names, is_thing, config)
+        result = segment_queries(
+            class_logits, mask_logits, (height, width), sink.class_names, sink.is_thing, config
+        )
     instance = _instance_ids(result, num_queries)
     points_np = points.cpu().numpy()
     conf_np = conf.cpu().numpy()
@@ -349,7 +366,7 @@ def _process_chunk(
         if options.write_npz:
             save = np.savez_compressed if options.compress_npz else np.savez
             save(
-                frames_dir / f"{name}.npz",
+                sink.frames_dir / f"{name}.npz",
                 image=images[i],
                 points=points_np[i],
                 confidence=conf_np[i],
@@ -373,7 +390,7 @@ def _process_chunk(
             if inst == 0:
                 continue
             segment = segment_class.get(inst)
-            entry = instances.setdefault(
+            entry = sink.instances.setdefault(
                 inst,
                 {
                     "id": inst,
@@ -389,4 +406,3 @@ def _process_chunk(
             entry["frames"] += 1
             if segment is not None:
                 entry["max_score"] = max(entry["max_score"], float(segment.score))
-    return len(batch)

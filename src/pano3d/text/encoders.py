@@ -19,6 +19,7 @@ folder records which one in `config.json`). Encoders are chosen by a spec string
 from __future__ import annotations
 
 import hashlib
+import importlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,55 +88,63 @@ class MiniLMTextEncoder:
         return _normalise(self._model.encode(list(texts), convert_to_numpy=True, show_progress_bar=False))
 
 
-class OpenClipTextEncoder:
+def _optional_modules(names: tuple[str, ...], install_hint: str) -> list:
+    """Import the optional packages `names` (in that order); a missing one is a `UserError`."""
+    try:
+        return [importlib.import_module(name) for name in names]
+    except ImportError:
+        raise UserError(install_hint) from None
+
+
+class _TorchTextTower:
+    """A text tower run without gradients; subclasses give `_features(texts)` -> (n, D) tensor."""
+
+    _torch = None
+
+    def _features(self, texts: list[str]):
+        raise NotImplementedError
+
+    def encode(self, texts: list[str]) -> np.ndarray:
+        with self._torch.no_grad():
+            return _normalise(self._features(list(texts)).float().numpy())
+
+
+class OpenClipTextEncoder(_TorchTextTower):
     """OpenCLIP text tower from a local checkpoint (`open_clip:ViT-B-32:/path/ckpt.pt`)."""
 
     def __init__(self, arch: str, checkpoint: Path) -> None:
         if not checkpoint.is_file():
             raise UserError(f"OpenCLIP checkpoint not found: {checkpoint}")
-        try:
-            import open_clip
-            import torch
-        except ImportError:
-            raise UserError("OpenCLIP text encoders need: pip install 'pano3d[clip]'") from None
-        self._torch = torch
+        hint = "OpenCLIP text encoders need: pip install 'pano3d[clip]'"
+        open_clip, self._torch = _optional_modules(("open_clip", "torch"), hint)
         model, _, _ = open_clip.create_model_and_transforms(arch, pretrained=str(checkpoint))
         self._model = model.eval()
         self._tokenizer = open_clip.get_tokenizer(arch)
         self.spec = f"open_clip:{arch}:{checkpoint}"
-        with torch.no_grad():
-            self.dim = int(self._model.encode_text(self._tokenizer(["x"])).shape[-1])
+        self.dim = int(self.encode(["x"]).shape[-1])
 
-    def encode(self, texts: list[str]) -> np.ndarray:
-        with self._torch.no_grad():
-            return _normalise(self._model.encode_text(self._tokenizer(list(texts))).float().numpy())
+    def _features(self, texts: list[str]):
+        return self._model.encode_text(self._tokenizer(texts))
 
 
-class HFTextEncoder:
+class HFTextEncoder(_TorchTextTower):
     """A local Hugging Face CLIP / SigLIP folder (`hf:/path/to/folder`), never fetched from a hub."""
 
     def __init__(self, folder: Path) -> None:
         if not folder.is_dir():
             raise UserError(f"text encoder folder not found: {folder}")
-        try:
-            import torch
-            from transformers import AutoModel, AutoTokenizer
-        except ImportError:
-            raise UserError("Hugging Face text encoders need: pip install transformers") from None
-        self._torch = torch
-        self._tokenizer = AutoTokenizer.from_pretrained(str(folder), local_files_only=True)
-        self._model = AutoModel.from_pretrained(str(folder), local_files_only=True).eval()
+        hint = "Hugging Face text encoders need: pip install transformers"
+        self._torch, transformers = _optional_modules(("torch", "transformers"), hint)
+        self._tokenizer = transformers.AutoTokenizer.from_pretrained(str(folder), local_files_only=True)
+        self._model = transformers.AutoModel.from_pretrained(str(folder), local_files_only=True).eval()
         self.spec = f"hf:{folder}"
         self.dim = int(self.encode(["x"]).shape[-1])
 
-    def encode(self, texts: list[str]) -> np.ndarray:
-        tokens = self._tokenizer(list(texts), padding="max_length", truncation=True, return_tensors="pt")
-        with self._torch.no_grad():
-            if hasattr(self._model, "get_text_features"):
-                feats = self._model.get_text_features(**tokens)
-            else:
-                feats = self._model(**tokens).pooler_output
-        return _normalise(feats.float().numpy())
+    def _features(self, texts: list[str]):
+        tokens = self._tokenizer(texts, padding="max_length", truncation=True, return_tensors="pt")
+        if hasattr(self._model, "get_text_features"):
+            return self._model.get_text_features(**tokens)
+        return self._model(**tokens).pooler_output
 
 
 def parse_encoder_spec(spec: str) -> tuple[str, list[str]]:

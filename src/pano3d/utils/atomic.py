@@ -40,13 +40,15 @@ def follow_umask(path: Path, directory: bool) -> None:
     path.chmod((0o777 if directory else 0o666) & ~_umask())
 
 
-def _check_writable_dir(folder: Path) -> None:
+def check_writable_dir(folder: Path, hint: str = "choose another with -o") -> None:
+    """Create `folder` (and its parents) if needed; a `UserError` ending in `hint` if that fails or
+    the folder is not writable."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UserError(f"cannot create output folder {folder}: {exc.strerror}") from None
+        raise UserError(f"cannot create output folder {folder}: {exc.strerror}; {hint}") from None
     if not os.access(folder, os.W_OK):
-        raise UserError(f"output folder {folder} is not writable; choose another with -o")
+        raise UserError(f"output folder {folder} is not writable; {hint}")
 
 
 @contextlib.contextmanager
@@ -56,7 +58,7 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     if path.exists() and not path.is_file():  # a folder, a device such as /dev/full, a FIFO
         kind = "a folder" if path.is_dir() else "not a regular file"
         raise UserError(f"output {path} is {kind}; give the path of a file to (over)write")
-    _check_writable_dir(path.parent)
+    check_writable_dir(path.parent)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or ".tmp", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
@@ -94,7 +96,7 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     if path.exists() and not path.is_dir():  # checked before any work, and again before the swap
         raise UserError(f"output path {path} exists and is not a folder; choose another output folder")
-    _check_writable_dir(path.parent)
+    check_writable_dir(path.parent)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
     try:
         yield tmp

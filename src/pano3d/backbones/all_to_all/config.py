@@ -7,9 +7,9 @@ architecture for tests, experiments and training from scratch; no pretrained wei
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
+from pano3d.backbones.presets import preset_config
 from pano3d.errors import UserError
 
 
@@ -120,8 +120,7 @@ PRESETS: dict[str, AllToAllBackboneConfig] = {
 }
 
 
-def all_to_all_preset(name: str) -> AllToAllBackboneConfig:
-    """A fresh copy of the named preset (`tiny`, `small`, `base`, `official`)."""
-    if name not in PRESETS:
-        raise UserError(f"unknown all-to-all preset {name!r}; allowed presets: {', '.join(PRESETS)}")
-    return dataclasses.replace(PRESETS[name])
+def all_to_all_preset(name: str, **overrides) -> AllToAllBackboneConfig:
+    """A fresh copy of the named preset (`tiny`, `small`, `base`, `official`), with optional field
+    overrides (the same call as `online_preset`)."""
+    return preset_config("all-to-all", PRESETS, name, overrides)

@@ -10,10 +10,10 @@ MUSt3R models: encoder 303,098,880 + decoder 120,331,264.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Literal
 
+from pano3d.backbones.presets import preset_config
 from pano3d.errors import UserError
 
 FeedbackType = Literal["single_mlp", "single_linear", "none"]
@@ -132,18 +132,9 @@ _PRESETS: dict[str, dict] = {
 }
 
 PRESET_NAMES = tuple(_PRESETS)
+_CONFIGS = {name: OnlineBackboneConfig(preset=name, **sizes) for name, sizes in _PRESETS.items()}
 
 
 def online_preset(name: str, **overrides) -> OnlineBackboneConfig:
-    """The named preset, with optional field overrides."""
-    if name not in _PRESETS:
-        raise UserError(f"unknown online backbone preset {name!r}; allowed: {', '.join(PRESET_NAMES)}")
-    fields = {f.name for f in dataclasses.fields(OnlineBackboneConfig)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise UserError(
-            f"unknown online backbone config keys {unknown}; allowed: {', '.join(sorted(fields))}"
-        )
-    cfg = OnlineBackboneConfig(**{"preset": name, **_PRESETS[name], **overrides})
-    cfg.validate()
-    return cfg
+    """A fresh copy of the named preset (`PRESET_NAMES`), with optional field overrides."""
+    return preset_config("online backbone", _CONFIGS, name, overrides)

@@ -8,6 +8,8 @@
    memory; each replayed view's memory tokens are overwritten in place (the reference view's never).
 4. Render: every view (or, with `render_once`, only the non-keyframes) is predicted from the
    final memory, one call per size group.
+Steps 2-4 are the shared online loop (`loop.run_online_loop`) with these batches, refinements and
+render chunks; the decoder calls are the bare backbone's.
 
 Difference from the official code: in a refinement pass a view's new tokens are matched to its
 old tokens by view identity. The official code matches them by position in the batch, which
@@ -24,6 +26,7 @@ import torch
 
 from pano3d.backbones.online.decoder import DecoderGroup
 from pano3d.backbones.online.keyframes import linspace_keyframes
+from pano3d.backbones.online.loop import run_online_loop
 from pano3d.backbones.online.memory import Memory
 from pano3d.backbones.online.model import OnlineBackbone
 from pano3d.backbones.online.pointmap_head import postprocess_raw
@@ -146,41 +149,44 @@ def inference_multi_ar(
     """
     activation = backbone.config.pointmap_activation
     bounds = np.cumsum([0, *mem_batches]).tolist()
-    memory: Memory | None = None
     label_of_view: dict[int, int] = {}
     memory_pass: dict[int, ViewPrediction] = {}
-    for _ in range(num_refinements + 1):
-        for start, stop in zip(bounds[:-1], bounds[1:]):
-            indices = list(range(start, stop))
-            groups, call_order = _groups(encoded, sizes, indices, max_batch)
-            replay = all(i in label_of_view for i in indices)
-            out = backbone.decode_groups(groups, memory, replay=replay)
-            if replay:
-                for position, view in enumerate(call_order):
-                    if label_of_view[view] == 0:
-                        continue  # the reference view is never overwritten
-                    take = out.new_token_views == position
-                    memory.overwrite_image_tokens(label_of_view[view], [t[:, take] for t in out.new_tokens])
-            else:
-                first_label = memory.num_images if memory is not None else 0
-                memory = out.memory
-                for position, view in enumerate(call_order):
-                    label_of_view[view] = first_label + position
-            position = 0
-            for raw in out.raw:
-                for pred in _predict(raw[0], activation):
-                    memory_pass[call_order[position]] = pred
-                    position += 1
-    if memory is None:
-        raise ValueError("mem_batches must add at least one view to the memory")
-    render_ids = list(range(len(encoded))) if to_render is None else list(to_render)
-    rendered: dict[int, ViewPrediction] = {}
-    for local in group_by_size([sizes[i] for i in render_ids], max_batch):
-        ids = [render_ids[j] for j in local]
+
+    def update(indices: list[int], memory: Memory | None) -> Memory:
+        groups, call_order = _groups(encoded, sizes, indices, max_batch)
+        replay = all(i in label_of_view for i in indices)
+        out = backbone.decode_groups(groups, memory, replay=replay)
+        if replay:
+            for position, view in enumerate(call_order):
+                if label_of_view[view] == 0:
+                    continue  # the reference view is never overwritten
+                take = out.new_token_views == position
+                memory.overwrite_image_tokens(label_of_view[view], [t[:, take] for t in out.new_tokens])
+        else:
+            first_label = memory.num_images if memory is not None else 0
+            memory = out.memory
+            for position, view in enumerate(call_order):
+                label_of_view[view] = first_label + position
+        position = 0
+        for raw in out.raw:
+            for pred in _predict(raw[0], activation):
+                memory_pass[call_order[position]] = pred
+                position += 1
+        return memory
+
+    def render(ids: list[int], memory: Memory) -> list[tuple[int, ViewPrediction]]:
         groups, call_order = _groups(encoded, sizes, ids, None)
         out = backbone.decode_groups(groups, memory, render=True)
-        for view, pred in zip(call_order, _predict(out.raw[0][0], activation)):
-            rendered[view] = pred
+        return list(zip(call_order, _predict(out.raw[0][0], activation)))
+
+    if not mem_batches:
+        raise ValueError("mem_batches must add at least one view to the memory")
+    render_ids = list(range(len(encoded))) if to_render is None else list(to_render)
+    render_sizes = [sizes[i] for i in render_ids]
+    chunks = [[render_ids[j] for j in local] for local in group_by_size(render_sizes, max_batch)]
+    update_batches = [list(range(start, stop)) for start, stop in zip(bounds[:-1], bounds[1:])]
+    memory, rendered_chunks = run_online_loop(update_batches, chunks, update, render, num_refinements)
+    rendered = {view: pred for chunk in rendered_chunks for view, pred in chunk}
     return memory_pass, rendered, memory
 
 

@@ -7,7 +7,7 @@ Resizing follows `pano3d.data.transforms` (OpenCV pixel centres): scaling by s m
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +53,45 @@ def thing_instances(semantic: np.ndarray, instance: np.ndarray, class_set: Class
     """Instance ids where the pixel's class is a thing, 0 elsewhere (stuff, ignore = -1)."""
     is_thing = np.asarray(class_set.thing_mask + (False,))[semantic]  # semantic -1 picks the False
     return np.where(is_thing, instance, 0)
+
+
+class RealScene:
+    """What the three real-data scene readers share: `name`, `class_set`, a `read_frame(frame_id)`
+    that returns one frame dict, and `read(frame_ids)` that stacks them into a sample dict."""
+
+    name: str
+    class_set: ClassSet
+
+    def read_frame(self, frame_id: int) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def frame(self, rgb, depth, intrinsics, pose, semantic, instance) -> dict[str, np.ndarray]:
+        """One frame dict; instance ids are kept for thing pixels only (`thing_instances`)."""
+        return {
+            "rgb": rgb,
+            "depth": depth,
+            "intrinsics": intrinsics,
+            "pose": pose,
+            "semantic": semantic,
+            "instance": thing_instances(semantic, instance, self.class_set),
+        }
+
+    def read(self, frame_ids: Sequence[int]) -> dict:
+        """Sample dict (`pano3d.data.sample`) of `frame_ids`, in that order."""
+        frames = [self.read_frame(int(i)) for i in frame_ids]
+        return frames_to_sample(frames, self.class_set, self.name, frame_ids)
+
+
+def scene_folders(
+    root: str | Path, dataset: str, scene_names: Sequence[str] | None, keep: Callable[[Path], bool]
+) -> list[Path]:
+    """The sub-folders of `root` that `keep` accepts, sorted by name, or exactly `scene_names`."""
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"{dataset} folder {root} does not exist")
+    if scene_names is None:
+        return sorted(p for p in root.iterdir() if p.is_dir() and keep(p))
+    return [root / name for name in scene_names]
 
 
 def frames_to_sample(

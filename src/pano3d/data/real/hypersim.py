@@ -32,7 +32,7 @@ import numpy as np
 
 from pano3d.classes import load_class_set
 from pano3d.data.io import read_rgb
-from pano3d.data.real.frames import OPENGL_TO_OPENCV, frames_to_sample, thing_instances
+from pano3d.data.real.frames import OPENGL_TO_OPENCV, RealScene, scene_folders
 from pano3d.data.real.hypersim_cameras import scene_camera, standard_intrinsics
 from pano3d.data.real.labels import lookup_from_ids
 from pano3d.errors import UserError
@@ -85,7 +85,7 @@ def meters_per_asset_unit(scene_dir: Path) -> float:
     raise UserError(f"{path}: no 'meters_per_asset_unit' row")
 
 
-class HypersimScene:
+class HypersimScene(RealScene):
     """One camera trajectory of a HyperSim scene; a `SceneSource` for `SequenceDataset`."""
 
     def __init__(self, scene_dir: str | Path, camera: str, cfg: HypersimConfig):
@@ -144,32 +144,16 @@ class HypersimScene:
         valid = (semantic_raw > 0) & (semantic_raw < len(self.lookup))
         semantic = np.where(valid, self.lookup[np.where(valid, semantic_raw, 0)], -1)
         instance = np.where(instance >= 0, instance + 1, 0)  # HyperSim ids start at 0, -1 = none
-        return {
-            "rgb": rgb,
-            "depth": distance_to_depth(distance, k),
-            "intrinsics": k,
-            "pose": self.pose(frame_id, axis_rotation),
-            "semantic": semantic,
-            "instance": thing_instances(semantic, instance, self.class_set),
-        }
-
-    def read(self, frame_ids: Sequence[int]) -> dict:
-        """Sample dict (`pano3d.data.sample`) of `frame_ids`, in that order."""
-        frames = [self.read_frame(int(i)) for i in frame_ids]
-        return frames_to_sample(frames, self.class_set, self.name, frame_ids)
+        return self.frame(
+            rgb, distance_to_depth(distance, k), k, self.pose(frame_id, axis_rotation), semantic, instance
+        )
 
 
 def hypersim_scenes(
     root: str | Path, cfg: HypersimConfig, scene_names: Sequence[str] | None = None
 ) -> list[HypersimScene]:
     """Every camera trajectory (`images/scene_<cam>_final_preview`) of the scenes under `root`."""
-    root = Path(root)
-    if not root.is_dir():
-        raise UserError(f"HyperSim folder {root} does not exist")
-    if scene_names:
-        scene_dirs = [root / name for name in scene_names]
-    else:
-        scene_dirs = sorted(p for p in root.iterdir() if p.is_dir())
+    scene_dirs = scene_folders(root, "HyperSim", scene_names or None, lambda _: True)
     scenes = []
     for scene_dir in scene_dirs:
         images = scene_dir / "images"

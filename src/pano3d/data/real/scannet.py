@@ -48,13 +48,7 @@ import numpy as np
 
 from pano3d.classes import ClassSet, load_class_set
 from pano3d.data.io import read_depth_png, read_matrix_txt, read_rgb, read_uint_png
-from pano3d.data.real.frames import (
-    frames_to_sample,
-    map_labels,
-    read_pose_or_none,
-    resize_rgb,
-    thing_instances,
-)
+from pano3d.data.real.frames import RealScene, map_labels, read_pose_or_none, resize_rgb, scene_folders
 from pano3d.data.real.labels import scannet_lookup
 from pano3d.errors import UserError
 from pano3d.geometry.arrays import nearest_resize as resize_nearest
@@ -116,7 +110,7 @@ class ScanNetConfig:
             raise UserError("ScanNet config: needs frame_step >= 1 and depth_scale > 0")
 
 
-class ScanNetScene:
+class ScanNetScene(RealScene):
     """One exported scene; a `SceneSource` for `pano3d.data.dataset.SequenceDataset`."""
 
     def __init__(
@@ -168,36 +162,21 @@ class ScanNetScene:
         pose = read_pose_or_none(self._pose_path(frame_id))
         if pose is None:
             raise UserError(f"{self._pose_path(frame_id)}: tracking lost (non-finite pose); skip this frame")
-        return {
-            "rgb": resize_rgb(rgb, size),
-            "depth": resize_nearest(depth, size),
-            "intrinsics": self._intrinsics,
-            "pose": pose,
-            "semantic": semantic,
-            "instance": thing_instances(semantic, instance, self.class_set),
-        }
-
-    def read(self, frame_ids: Sequence[int]) -> dict:
-        """Sample dict (`pano3d.data.sample`) of `frame_ids`, in that order."""
-        frames = [self.read_frame(int(i)) for i in frame_ids]
-        return frames_to_sample(frames, self.class_set, self.name, frame_ids)
+        return self.frame(
+            resize_rgb(rgb, size), resize_nearest(depth, size), self._intrinsics, pose, semantic, instance
+        )
 
 
 def scannet_scenes(
     root: str | Path, cfg: ScanNetConfig, scene_names: Sequence[str] | None = None
 ) -> list[ScanNetScene]:
     """The scenes under `root` (all `scene*` folders, or `scene_names` e.g. from scannetv2_train.txt)."""
+    paths = scene_folders(root, "ScanNet", scene_names, lambda p: p.name.startswith("scene"))
     root = Path(root)
-    if not root.is_dir():
-        raise UserError(f"ScanNet folder {root} does not exist")
     class_set = load_class_set(cfg.classes)
-    if scene_names is None:
-        paths = sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("scene"))
-    else:
-        paths = [root / name for name in scene_names]
-        missing = [p.name for p in paths if not p.is_dir()]
-        if missing:
-            raise UserError(f"{root}: scenes {missing[:3]} of the split list are missing")
+    missing = [p.name for p in paths if not p.is_dir()]
+    if missing:
+        raise UserError(f"{root}: scenes {missing[:3]} of the split list are missing")
     if not paths:
         raise UserError(f"{root} holds no scene* folders (ScanNet SensReader exports)")
     lookups: dict[str, np.ndarray] = {}

@@ -33,7 +33,7 @@ import numpy as np
 
 from pano3d.classes import load_class_set
 from pano3d.data.io import read_depth_png, read_rgb
-from pano3d.data.real.frames import frames_to_sample, thing_instances
+from pano3d.data.real.frames import RealScene, scene_folders
 from pano3d.data.real.scannetpp_layouts import (
     FrameRecord,
     colmap_to_ours,
@@ -85,7 +85,7 @@ def _intrinsics(entry: dict, shared: dict, path: Path) -> np.ndarray:
     return colmap_to_ours(k)  # nerfstudio keeps COLMAP's pixel-centre convention
 
 
-class ScanNetPPScene:
+class ScanNetPPScene(RealScene):
     """One ScanNet++ scene; a `SceneSource` for `SequenceDataset`. Frame ids index the sorted frames."""
 
     def __init__(self, path: str | Path, cfg: ScanNetPPConfig):
@@ -160,19 +160,7 @@ class ScanNetPPScene:
         k = frame.intrinsics
         if all(frame.size) and frame.size != size:  # images stored downscaled from the calibration
             k = scale_intrinsics(k, frame.size, size)
-        return {
-            "rgb": rgb,
-            "depth": depth,
-            "intrinsics": k,
-            "pose": frame.pose,
-            "semantic": semantic,
-            "instance": thing_instances(semantic, instance, self.class_set),
-        }
-
-    def read(self, frame_ids: Sequence[int]) -> dict:
-        """Sample dict (`pano3d.data.sample`) of `frame_ids`, in that order."""
-        frames = [self.read_frame(int(i)) for i in frame_ids]
-        return frames_to_sample(frames, self.class_set, self.name, frame_ids)
+        return self.frame(rgb, depth, k, frame.pose, semantic, instance)
 
 
 def scannetpp_scenes(
@@ -180,13 +168,7 @@ def scannetpp_scenes(
 ) -> list[ScanNetPPScene]:
     """Scenes under `root` that have the layout's files, or exactly `scene_names`."""
     cfg.validate()
-    root = Path(root)
-    if not root.is_dir():
-        raise UserError(f"ScanNet++ folder {root} does not exist")
-    if scene_names is None:
-        paths = sorted(p for p in root.iterdir() if p.is_dir() and _MARKER[cfg.layout](p, cfg.device))
-    else:
-        paths = [root / name for name in scene_names]
+    paths = scene_folders(root, "ScanNet++", scene_names, lambda p: _MARKER[cfg.layout](p, cfg.device))
     if not paths:
         where = {"nerfstudio": f"{cfg.device}/nerfstudio/", "panst3r": "scene_metadata.npz",
                  "toolkit": "iphone/colmap/"}[cfg.layout]  # fmt: skip

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +16,7 @@ from tqdm import tqdm
 from pano3d.data.io import DEPTH_SCALE, write_jpeg, write_matrix_txt, write_ply, write_png
 from pano3d.data.synth.generate import SceneData, generate_scene, scene_seed
 from pano3d.errors import UserError
-from pano3d.utils.atomic import atomic_dir
+from pano3d.utils.atomic import atomic_dir, check_writable_dir
 
 SCENE_FORMAT = "pano3d-scene-1"
 LABEL_OFFSET = 1  # label PNG / mesh value = class index + 1; 0 = unlabelled
@@ -133,12 +132,7 @@ def _generate_one(job: _SceneJob, index: int) -> str:
 def _check_output(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise UserError(f"output {out} exists and is a file; give a folder path")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create output folder {out}: {exc.strerror}; choose another OUT") from None
-    if not os.access(out, os.W_OK):
-        raise UserError(f"output folder {out} is not writable; choose another OUT")
+    check_writable_dir(out, "choose another OUT")
 
 
 def generate_dataset(
