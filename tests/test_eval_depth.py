@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pano3d.eval.depth import multi_view_depth_metrics, per_view_depth_metrics
+from pano3d.eval.depth import depth_metrics, multi_view_depth_metrics, per_view_depth_metrics
 
 
 def test_scaled_prediction_is_perfect_per_view_but_not_multi_view():
@@ -153,3 +153,16 @@ def test_infinite_prediction_scale_zero_as_iggt():
     # strict: scale 2 from the finite pixel; +inf is clipped to 100 m
     assert strict.scales[0] == 2.0
     assert strict.abs_rel == pytest.approx(100.0 * (1.0 + 98.0 / 2 + 97.0 / 3) / 3)
+
+
+def test_the_two_public_functions_are_depth_metrics_with_a_scale():
+    rng = np.random.default_rng(3)
+    gt = rng.uniform(1.0, 5.0, (3, 6, 7))
+    pred = gt * rng.uniform(0.5, 2.0, (3, 1, 1)) + rng.normal(0, 0.05, gt.shape)
+    for public, scale in ((per_view_depth_metrics, "per_view"), (multi_view_depth_metrics, "sequence")):
+        a, b = public(gt, pred, 99, "valid"), depth_metrics(gt, pred, 99, "valid", scale=scale)
+        np.testing.assert_array_equal(a.scales, b.scales)
+        np.testing.assert_array_equal(a.per_frame_abs_rel, b.per_frame_abs_rel)
+    assert np.unique(multi_view_depth_metrics(gt, pred).scales).size == 1
+    with pytest.raises(ValueError, match="scale must be"):
+        depth_metrics(gt, pred, scale="frame")
