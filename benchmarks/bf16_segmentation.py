@@ -58,7 +58,7 @@ def main() -> None:
     from pano3d.cli.demo import DEFAULT_MODEL, DEMO_SEED_BASE
     from pano3d.data.synth.generate import generate_scene, scene_seed
     from pano3d.model import Pano3D
-    from pano3d.train.autocast import probe_bf16
+    from pano3d.runtime.precision import probe_bf16
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default=DEFAULT_MODEL)

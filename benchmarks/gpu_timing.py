@@ -5,7 +5,7 @@ Online (MUSt3R size, `official_512`, 512x384 landscape frames): encode all frame
 `--keyframes` linspace keyframes, render every frame in chunks of `--chunk` (the predict pipeline).
 All-to-all (Pi3 size, `official`): one forward over `--pi3-frames` frames at 518x378 (the 14 px
 grid nearest 512x384). bf16 autocast (falls back to fp32 where unsupported, see
-`pano3d.train.autocast.resolve_precision`), SDPA restricted to the flash / efficient kernels
+`pano3d.runtime.precision.resolve_precision`), SDPA restricted to the flash / efficient kernels
 (`--sdpa math` to compare), optional `torch.compile` of the transformer blocks. Timings are CUDA
 events around the whole sequence after `--warmup` runs, with `torch.cuda.synchronize()`; the
 peak allocated memory is recorded. Random weights (the speed does not depend on them).
@@ -88,7 +88,7 @@ def main() -> None:
     parser.add_argument("--device", default="cuda")
     parser.add_argument("-o", "--output", default="benchmarks/results/gpu_timing.json")
     args = parser.parse_args()
-    from pano3d.train.autocast import resolve_precision
+    from pano3d.runtime.precision import resolve_precision
     from pano3d.utils.machine import machine_info
 
     device = torch.device(args.device)

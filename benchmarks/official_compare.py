@@ -229,7 +229,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     _add_paths(args.official_root, args.extra_path)
-    from pano3d.train.autocast import probe_bf16
+    from pano3d.runtime.precision import probe_bf16
     from pano3d.utils.machine import machine_info
 
     bf16 = not args.no_bf16 and probe_bf16(torch.device("cpu"))

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+# precision probes of the test run go to a cache of its own, never the user's
+_PROBE_CACHE = os.path.join(tempfile.mkdtemp(prefix="pano3d-probe-"), "precision_probe.json")
+os.environ.setdefault("PANO3D_PRECISION_CACHE", _PROBE_CACHE)
 
 FIXTURES = Path(__file__).parent / "fixtures"
 

@@ -34,7 +34,7 @@ def test_bf16_leaves_the_demo_segmentation_unchanged(tmp_path):
     keep their class, 2D mIoU 7.37 % vs 7.36 %; docs/performance.md §1)."""
     import torch
 
-    from pano3d.train.autocast import probe_bf16
+    from pano3d.runtime.precision import probe_bf16
 
     if not probe_bf16(torch.device("cpu")):
         pytest.skip("no bf16 autocast on this CPU")

@@ -158,26 +158,31 @@ def test_export_threshold_follows_the_model_recommendation(assets):
 def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, precision, monkeypatch):
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.layers import onednn_linear
-    from pano3d.train.autocast import probe_bf16
+    from pano3d.runtime import linear_modes
+    from pano3d.runtime import precision as precision_module
 
     if not onednn_linear.onednn_linear_supported():
         pytest.skip("oneDNN linear unavailable")
-    if precision == "bf16" and not probe_bf16(torch.device("cpu")):
+    if precision == "bf16" and not precision_module.probe_bf16(torch.device("cpu")):
         pytest.skip("no bf16 autocast on this CPU")
     scene = generate_scene(13, frames=5, size=(64, 48))
     model = Pano3D.from_pretrained(assets / "online")
     options = PredictOptions(resolution=64, precision=precision, render_chunk=4)
+    # fp32: whichever kernel the probe measured faster; here the oneDNN one is forced
+    monkeypatch.setattr(precision_module, "choose", lambda result, candidates: "fp32+onednn")
     calls = []
-    real = onednn_linear.use_onednn_linears
+    real = linear_modes.use_onednn_linears
     spy = lambda module, prepack: calls.append(prepack) or real(module, prepack)  # noqa: E731
-    monkeypatch.setattr(onednn_linear, "use_onednn_linears", spy)
+    monkeypatch.setattr(linear_modes, "use_onednn_linears", spy)
     fast = Predictor(model, options).predict(list(scene.images))
-    assert calls == [precision == "bf16"]
+    assert calls[-1:] == [precision == "bf16"]
     assert any(type(m) is onednn_linear.OneDNNLinear for m in model.modules())
     assert not any(onednn_linear._PREPACKED.get(m) for m in model.modules())  # freed after the call
-    monkeypatch.setattr(onednn_linear, "use_onednn_linears", lambda *a, **k: 0)
-    onednn_linear.restore_linears(model)
-    plain = Predictor(model, options).predict(list(scene.images))
+    assert any(n.startswith(f"precision {precision}") for n in fast.notes)
+    monkeypatch.setattr(precision_module, "cpu_candidates", lambda requested, train: ["fp32"])
+    plain_options = PredictOptions(resolution=64, precision="fp32", render_chunk=4)
+    plain = Predictor(model, plain_options).predict(list(scene.images))
+    assert not any(type(m) is onednn_linear.OneDNNLinear for m in model.modules())  # MKL run
     if precision == "fp32":
         np.testing.assert_allclose(fast.points, plain.points, rtol=1e-4, atol=1e-5)
         np.testing.assert_array_equal(fast.semantic, plain.semantic)
@@ -185,3 +190,19 @@ def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, preci
         scale = np.abs(plain.points).max()
         assert np.abs(fast.points - plain.points).max() <= 3e-2 * scale
         assert (fast.semantic == plain.semantic).mean() >= 0.95
+
+
+def test_int8_prediction_is_close_to_fp32(assets):
+    from pano3d.inference.predictor import PredictOptions, Predictor
+    from pano3d.runtime.linear_modes import int8_supported
+
+    if not int8_supported():
+        pytest.skip("no quantized engine in this torch build")
+    scene = generate_scene(13, frames=5, size=(64, 48))
+    model = Pano3D.from_pretrained(assets / "online")
+    reference = Predictor(model, PredictOptions(resolution=64, precision="fp32")).predict(list(scene.images))
+    int8 = Predictor(model, PredictOptions(resolution=64, precision="int8")).predict(list(scene.images))
+    assert "precision int8 on cpu" in int8.notes
+    assert not any("quantized" in type(m).__module__ for m in model.modules())  # float layers restored
+    scale = np.abs(reference.points).max()
+    assert 0 < np.abs(int8.points - reference.points).max() <= 0.2 * scale

@@ -96,12 +96,13 @@ def test_restores_global_torch_settings(tmp_path):
     assert not torch.are_deterministic_algorithms_enabled()
 
 
-def test_bf16_autocast_run_when_supported_else_fp32(tmp_path):
-    from pano3d.train.autocast import probe_bf16
+def test_auto_precision_is_measured_and_logged(tmp_path):
+    from pano3d.runtime.precision import probe_bf16
 
     result = Trainer(toy_config(tmp_path / "r", steps=6, precision="auto")).fit()
-    assert result.precision == ("bf16" if probe_bf16(torch.device("cpu")) else "fp32")
+    assert result.precision in (("fp32", "bf16") if probe_bf16(torch.device("cpu")) else ("fp32",))
     start = next(r for r in read_log(tmp_path / "r" / "log.jsonl") if r["kind"] == "info")
     assert start["precision"] == result.precision
+    assert start["precision_notes"] and start["precision_notes"][0].startswith("precision auto -> ")
     weights = load_weights(result.export_path)
     assert all(t.dtype == torch.float32 and torch.isfinite(t).all() for t in weights.values())  # fp32 master

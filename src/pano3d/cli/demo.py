@@ -32,7 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=24, help="frames of the demo scene (default 24)")
     parser.add_argument("--size", default=None, help="render size WxH (default: the model's resolution)")
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--dtype", choices=("auto", "fp32", "bf16"), default="auto")
+    parser.add_argument(
+        "--dtype", "--precision", dest="dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 

@@ -19,7 +19,12 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     parser.add_argument(
-        "--dtype", choices=("auto", "fp32", "bf16"), default="auto", help="autocast precision (default auto)"
+        "--dtype",
+        "--precision",
+        dest="dtype",
+        choices=("auto", "fp32", "bf16", "int8"),
+        default="auto",
+        help="precision (default auto: the fastest within its error bound, measured once per machine)",
     )
 
 

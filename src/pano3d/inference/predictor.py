@@ -34,9 +34,8 @@ from pano3d.inference.postprocess import (
 )
 from pano3d.inference.prediction import Prediction
 from pano3d.inference.resize import all_to_all_target_size, online_target_size, prepare_frames
-from pano3d.layers.onednn_linear import onednn_inference
 
-Precision = Literal["auto", "fp32", "bf16"]
+Precision = Literal["auto", "fp32", "bf16", "int8"]
 
 
 @dataclass
@@ -47,7 +46,8 @@ class PredictOptions:
       None = the resolution the model was trained at.
     max_pixels: all-to-all pixel budget per frame (Pi3's loader uses 255,000).
     max_tokens_all_to_all: refuse all-to-all requests above this many tokens (global attention).
-    precision: "auto" = bf16 autocast where the device supports it, else fp32.
+    precision: "auto" = the fastest of fp32 / bf16 / int8 within its error bound, measured once per
+      machine and model shape (`pano3d.runtime.precision`); "int8" = dynamic int8 linears (CPU).
     classes: a class set name or file replacing the model's classes (open vocabulary), or None.
     """
 
@@ -79,10 +79,12 @@ def linspace_keyframes(num_frames: int, count: int) -> list[int]:
     return sorted({int(i) for i in np.linspace(0, num_frames - 1, count).round()})
 
 
-def _precision_context(precision: Precision, device: torch.device):
-    from pano3d.train.autocast import resolve_precision
+def resolve_run_precision(model, requested: str, device: torch.device, grid: tuple[int, int], batch: int):
+    """`resolve_precision` for a run of `model` on frames of `grid` patches, `batch` per call."""
+    from pano3d.runtime.precision import resolve_precision
+    from pano3d.runtime.workload import model_workload
 
-    return resolve_precision(precision, device)
+    return resolve_precision(requested, device, model=model, workload=model_workload(model, grid, batch))
 
 
 def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor | None, conf: torch.Tensor | None):
@@ -163,11 +165,15 @@ class Predictor:
         if len(resized) == 1:
             notes.append("single view: the reconstruction is monocular (one pointmap, identity pose)")
         tensor = torch.from_numpy(resized).permute(0, 3, 1, 2).float().div_(255.0)[None]
-        precision = _precision_context(self.options.precision, self.device)
+        online = self.model.config.backbone == "online"
+        patch = self.model.patch_size
+        batch = min(len(resized), self.options.render_chunk) if online else len(resized)
+        grid = (size[0] // patch, size[1] // patch)
+        precision = resolve_run_precision(self.model, self.options.precision, self.device, grid, batch)
+        notes += precision.notes
         notes.append(f"precision {precision.name} on {self.device}")
         self._autocast = precision.autocast
-        online = self.model.config.backbone == "online"
-        with onednn_inference(self.model, self.device, precision.dtype), torch.inference_mode():
+        with precision.applied(self.model), torch.inference_mode():
             outputs = self._run_online(tensor, notes) if online else self._run_all_to_all(tensor, notes)
         prediction = build_prediction(
             outputs, resized, list(names), self.class_names, self.is_thing, self.options.postprocess, notes

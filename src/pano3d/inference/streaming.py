@@ -50,7 +50,6 @@ from pano3d.errors import UserError
 from pano3d.export.ply import VERTEX_DTYPE, ply_header
 from pano3d.inference.postprocess import PostprocessConfig, segment_queries, with_model_min_confidence
 from pano3d.inference.resize import crop_resize, online_target_size
-from pano3d.layers.onednn_linear import onednn_inference
 from pano3d.utils.atomic import atomic_dir
 
 if TYPE_CHECKING:
@@ -116,7 +115,7 @@ class FrameFiles:
 class StreamingOptions:
     """keyframes: how many linspace keyframes feed the update pass (ignored with keyframe_indices).
     chunk: frames rendered per `model.render` call. resolution: long side of the online backbone
-    (None: the model's own). precision: 'auto' | 'bf16' | 'fp32'. write_npz / write_ply: outputs."""
+    (None: the model's own). precision: 'auto' | 'bf16' | 'fp32' | 'int8'. write_npz / write_ply: outputs."""
 
     keyframes: int = 20
     keyframe_indices: list[int] | None = None
@@ -211,35 +210,36 @@ def stream_predict(
         raise UserError(f"chunk must be >= 1, got {options.chunk}")
     if model.config.backbone != "online":
         raise UserError("streaming prediction needs a model with the online backbone")
-    from pano3d.inference.predictor import cameras_from_geometry
-    from pano3d.train.autocast import resolve_precision
+    from pano3d.inference.predictor import cameras_from_geometry, resolve_run_precision
 
     start = time.perf_counter()
     device = torch.device(options.device)
     model = model.eval().to(device)
-    precision = resolve_precision(options.precision, device)
     config = replace(with_model_min_confidence(options.postprocess, model), device=options.device)
     class_names = list(model.class_names)
     is_thing = np.asarray(model.thing_classes, bool)
 
-    with onednn_inference(model, device, precision.dtype):
-        # ------------------------------------------------------------ keyframes
-        if keyframe_frames is not None:
-            key_items = [_named(item, i) for i, item in enumerate(keyframe_frames)]
-            keyframes = list(range(len(key_items)))
-        else:
-            if not (hasattr(frames, "__len__") and hasattr(frames, "__getitem__")):
-                raise UserError("frames is a plain iterator: pass keyframe_frames (the keyframe images)")
-            num = len(frames)
-            if num == 0:
-                raise UserError("no frames to predict on")
-            keyframes = options.keyframe_indices or linspace_indices(num, options.keyframes)
-            key_items = [_named(frames[i], i) for i in keyframes]
-        if not key_items:
-            raise UserError("no keyframes to predict on")
-        first = key_items[0][1]
-        resolution = options.resolution or model.default_resolution
-        size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size)
+    # ------------------------------------------------------------ keyframes
+    if keyframe_frames is not None:
+        key_items = [_named(item, i) for i, item in enumerate(keyframe_frames)]
+        keyframes = list(range(len(key_items)))
+    else:
+        if not (hasattr(frames, "__len__") and hasattr(frames, "__getitem__")):
+            raise UserError("frames is a plain iterator: pass keyframe_frames (the keyframe images)")
+        num = len(frames)
+        if num == 0:
+            raise UserError("no frames to predict on")
+        keyframes = options.keyframe_indices or linspace_indices(num, options.keyframes)
+        key_items = [_named(frames[i], i) for i in keyframes]
+    if not key_items:
+        raise UserError("no keyframes to predict on")
+    first = key_items[0][1]
+    resolution = options.resolution or model.default_resolution
+    size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size)
+    patch = model.patch_size
+    grid = (size[0] // patch, size[1] // patch)
+    precision = resolve_run_precision(model, options.precision, device, grid, options.chunk)
+    with precision.applied(model):
         with torch.inference_mode(), precision.autocast():
             key_tensor = _to_tensor([crop_resize(img, size)[0] for _, img in key_items], device)
             memory, update = model.update(key_tensor)
@@ -299,6 +299,7 @@ def stream_predict(
                 "keyframes": keyframes,
                 "size": list(size),
                 "precision": precision.name,
+                "precision_notes": precision.notes,
                 "class_names": class_names,
                 "is_thing": is_thing.tolist(),
                 "instance_ids": "thing query k -> k + 1; stuff class c -> num_queries + 1 + c; 0 none",

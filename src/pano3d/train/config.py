@@ -117,7 +117,7 @@ class TrainConfig:
     steps: int = 1000
     seed: int = 0
     device: str = "auto"  # "auto" (cuda if available), "cpu", "cuda", "cuda:1"
-    precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto = bf16 where the probe succeeds
+    precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto = bf16 where measured faster
     deterministic: bool = False  # torch.use_deterministic_algorithms(True) + fixed threads
     threads: int = 0  # torch intra-op threads per process; 0 = leave torch's default
     init_weights: Path | None = None  # safetensors file loaded into the model before step 0

@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader
 
 from pano3d.config import save_config, to_dict
 from pano3d.errors import NonFiniteError, UserError
-from pano3d.train.autocast import resolve_precision
+from pano3d.runtime.precision import resolve_precision
 from pano3d.train.checkpoint import (
     TrainState,
     capture_rng_state,
@@ -136,13 +136,16 @@ class Trainer:
     def _fit(self, ctx: DistContext) -> TrainResult:
         cfg, task = self.cfg, self.task
         checkpoint = self._check_run_dir()
-        precision = resolve_precision(cfg.precision, ctx.device)
-
         seed_everything(cfg.seed)  # identical model init on every rank
         model = task.build_model()
         if cfg.init_weights is not None and checkpoint is None:
             load_weights(cfg.init_weights, model)
         model.to(ctx.device)
+        precision = resolve_precision(cfg.precision, ctx.device, model=model, train=True)
+        if ctx.enabled:  # every rank runs rank 0's choice (each measured on its own)
+            shared = [precision]
+            dist.broadcast_object_list(shared, src=0)
+            precision = shared[0]
         specs = task.parameter_groups(model)
         optimizer = build_optimizer(model, specs, cfg.optim)
         scheduler = build_scheduler(optimizer, cfg.schedule, cfg.steps)
@@ -178,6 +181,7 @@ class Trainer:
         logger.log("info", state.step, {
             "event": "resume" if checkpoint else "start", "world_size": ctx.world_size,
             "device": str(ctx.device), "precision": precision.name, "tensorboard": logger.has_tensorboard,
+            "precision_notes": precision.notes,
         })
         last_eval: dict[str, float] = {}
         skipped_in_a_row = 0

@@ -1,0 +1,317 @@
+"""Precision of a run, chosen by measurement: fp32 (MKL or oneDNN linears), bf16 autocast, int8.
+
+`resolve_precision(requested, device, model=...)` is the one place that decides, for inference
+(`Predictor`, `stream_predict`) and training (`Trainer`):
+- `fp32`: float32. On CPU inference the linear kernel (MKL sgemm or oneDNN) is the faster of the
+  two on the model's real shapes (they compute the same function, ≤ 1e-5 apart).
+- `bf16`: bf16 autocast where it runs (else fp32 with a warning); oneDNN linears, prepacked.
+- `int8`: CPU inference only: dynamic int8 linears in the transformer blocks
+  (`pano3d.runtime.linear_modes`). Opt-in; `auto` takes it only where measured faster *and*
+  within its error bound.
+- `auto`: on CUDA bf16 where `torch.cuda.is_bf16_supported()`, else fp32. On CPU every candidate
+  that runs here (fp32 + MKL, fp32 + oneDNN, bf16, and int8 for inference) is timed on the model's
+  own blocks at the run's shapes (`pano3d.runtime.workload`), and the fastest one whose error
+  against fp32 + MKL is within `ERROR_BOUNDS` wins. Training times forward + backward, fp32 vs
+  bf16.
+
+A probe runs once per machine + software + model shape: the result is cached
+(`pano3d.runtime.probe_cache`, keyed by CPU model and flags, torch version, threads, the candidate
+list and the workload's shapes). The choice and every measured time go into `Precision.notes`
+(predictions' notes, the training log). Error = ||out - ref|| / ||ref|| over each probed item
+(a block's residual update, a linear's output); the probe's error is the maximum over items.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import os
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from pano3d.errors import UserError
+from pano3d.runtime import probe_cache
+from pano3d.runtime.linear_modes import int8_supported, linear_mode
+from pano3d.runtime.workload import Workload, default_grid, item_runner, model_workload
+
+REQUESTS = ("auto", "fp32", "bf16", "int8")
+PROBE_VERSION = 1
+# Largest probe error each candidate may have and still be chosen by `auto` (docs/performance.md):
+# fp32 kernels must compute the same function; bf16 measured 3e-3 to 8e-3 per block; int8 is held
+# to the error that left the demo segmentation and depth unchanged (benchmarks/int8_accuracy.py).
+ERROR_BOUNDS = {"fp32": 1e-5, "fp32+onednn": 1e-5, "bf16": 2e-2, "int8": 3e-2}
+LABELS = {
+    "fp32": "fp32 (MKL linears)",
+    "fp32+onednn": "fp32 (oneDNN linears)",
+    "bf16": "bf16",
+    "int8": "int8",
+}
+STOP_FACTOR = 2.0  # a candidate is dropped once its partial time exceeds this x the best total
+
+
+@dataclass
+class Precision:
+    """The resolved precision of a run: `dtype` is the autocast dtype (None: float32 compute);
+    `linears` how CPU inference runs the linears ("mkl", "onednn" or "int8")."""
+
+    device_type: str
+    dtype: torch.dtype | None
+    linears: str = "mkl"
+    notes: list[str] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        if self.linears == "int8":
+            return "int8"
+        return "bf16" if self.dtype is torch.bfloat16 else "fp32"
+
+    def autocast(self) -> contextlib.AbstractContextManager:
+        if self.dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device_type, dtype=self.dtype)
+
+    @contextlib.contextmanager
+    def applied(self, model: nn.Module) -> Iterator[None]:
+        """For an inference run of `model`: its linears as chosen (CPU only; restored on exit)."""
+        if self.device_type != "cpu":
+            yield
+            return
+        with linear_mode(model, self.linears, prepack=self.dtype is torch.bfloat16):
+            yield
+
+
+def probe_bf16(device: torch.device) -> bool:
+    """True when bf16 autocast *works* on `device` (not whether it is fast); never raises."""
+    try:
+        if device.type == "cuda":
+            if not torch.cuda.is_bf16_supported():
+                return False
+        a = torch.ones(4, 4, device=device)
+        with torch.autocast(device.type, dtype=torch.bfloat16):
+            out = a @ a
+        return out.dtype == torch.bfloat16 and bool(torch.isfinite(out.float()).all())
+    except Exception:  # any failure (unsupported op, old CPU, missing kernel) means "no"
+        return False
+
+
+def _from_name(name: str, device: torch.device) -> Precision:
+    if name == "bf16":
+        return Precision(device.type, torch.bfloat16, "onednn")
+    if name == "int8":
+        return Precision(device.type, None, "int8")
+    return Precision(device.type, None, "onednn" if name == "fp32+onednn" else "mkl")
+
+
+def _onednn_available() -> bool:
+    from pano3d.layers.onednn_linear import onednn_linear_supported
+
+    return onednn_linear_supported(torch.float32)
+
+
+def cpu_candidates(requested: str, train: bool) -> list[str]:
+    """The candidates a CPU run of `requested` chooses among (fp32 + MKL first: the reference)."""
+    if train:
+        return ["fp32", "bf16"] if requested == "auto" and probe_bf16(torch.device("cpu")) else ["fp32"]
+    names = ["fp32"]
+    if requested in ("auto", "fp32") and _onednn_available():
+        names.append("fp32+onednn")
+    if requested == "auto" and int8_supported():
+        names.append("int8")
+    if requested == "auto" and probe_bf16(torch.device("cpu")):
+        names.append("bf16")
+    return names
+
+
+# ---------------------------------------------------------------------------------- measuring
+@dataclass
+class ProbeResult:
+    """Per candidate: estimated seconds of one pass (a lower bound where `stopped`) and error."""
+
+    seconds: dict[str, float]
+    errors: dict[str, float]
+    stopped: list[str] = field(default_factory=list)
+    cached_at: str | None = None
+
+    def to_json(self) -> dict:
+        return {"seconds": self.seconds, "errors": self.errors, "stopped": self.stopped}
+
+
+@contextlib.contextmanager
+def _candidate(model: nn.Module, name: str, train: bool) -> Iterator[None]:
+    mode = {"fp32": "mkl", "fp32+onednn": "onednn", "bf16": "onednn", "int8": "int8"}[name]
+    if train:
+        mode = "mkl"
+    dtype = torch.bfloat16 if name == "bf16" else None
+    with linear_mode(model, mode, prepack=dtype is not None and not train):
+        grad = torch.enable_grad() if train else torch.inference_mode()
+        with grad, torch.autocast("cpu", dtype=dtype or torch.float32, enabled=dtype is not None):
+            yield
+
+
+def _one_call(run: Callable[[], torch.Tensor], train: bool, timer: Callable[[], float]):
+    start = timer()
+    out = run()
+    if train:
+        out.float().square().mean().backward()
+    return timer() - start, out.detach().float()
+
+
+def measure(
+    model: nn.Module,
+    workload: Workload,
+    candidates: list[str],
+    train: bool = False,
+    timer: Callable[[], float] = time.perf_counter,
+    repeats: int = 2,
+) -> ProbeResult:
+    """Time every candidate on `workload` (one warm-up call + `repeats`, min per item, weighted by
+    the item counts); errors against the first candidate's outputs."""
+    params = list(model.parameters())
+    saved_grads = [p.grad for p in params]
+    seconds: dict[str, float] = {}
+    errors: dict[str, float] = {}
+    stopped: list[str] = []
+    references: dict[int, torch.Tensor] = {}
+    try:
+        for name in candidates:
+            total, error = 0.0, 0.0
+            best = min(seconds.values(), default=float("inf"))
+            with _candidate(model, name, train):
+                for index, item in enumerate(workload.items):
+                    run = item_runner(model, item, workload)
+                    times = []
+                    for _ in range(1 + repeats):
+                        elapsed, out = _one_call(run, train, timer)
+                        times.append(elapsed)
+                        if total + item.count * min(times) > STOP_FACTOR * best:
+                            break
+                    ref = references.setdefault(index, out)
+                    error = max(error, float((out - ref).norm() / ref.norm().clamp(min=1e-30)))
+                    # the warm-up call counts only when it is the only one (stopped early)
+                    total += item.count * (min(times[1:]) if len(times) > 1 else times[0])
+                    if total > STOP_FACTOR * best:
+                        stopped.append(name)
+                        break
+            seconds[name], errors[name] = total, error
+    finally:
+        for p, grad in zip(params, saved_grads):
+            p.grad = grad
+    return ProbeResult(seconds, errors, stopped)
+
+
+def choose(result: ProbeResult, candidates: list[str]) -> str:
+    """The fastest candidate within its error bound (ties: the earlier one); the first otherwise."""
+    eligible = [c for c in candidates if c in result.seconds and result.errors[c] <= ERROR_BOUNDS[c]]
+    if not eligible:
+        return candidates[0]
+    return min(eligible, key=lambda c: (result.seconds[c], candidates.index(c)))
+
+
+def _cache_parts(device: torch.device, workload: Workload, candidates: list[str], train: bool) -> dict:
+    from pano3d.utils.machine import cpu_model_and_flags
+
+    cpu_model, flags = cpu_model_and_flags()
+    return {
+        "version": PROBE_VERSION,
+        "purpose": "train" if train else "inference",
+        "device": device.type,
+        "cpu_model": cpu_model,
+        "cpu_flags": sorted(flags),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "candidates": candidates,
+        "workload": workload.signature(),
+    }
+
+
+def probe(
+    model: nn.Module,
+    device: torch.device,
+    workload: Workload,
+    candidates: list[str],
+    train: bool = False,
+    timer: Callable[[], float] | None = None,
+) -> ProbeResult:
+    """`measure`, through the cache (a fake `timer` bypasses the cache: tests)."""
+    key = probe_cache.cache_key(_cache_parts(device, workload, candidates, train))
+    if timer is None:
+        entry = probe_cache.load_entry(key)
+        try:
+            if entry is not None and set(entry["seconds"]) == set(candidates):
+                seconds = {k: float(v) for k, v in entry["seconds"].items()}
+                errors = {k: float(entry["errors"][k]) for k in candidates}
+                return ProbeResult(seconds, errors, list(entry.get("stopped", [])), str(entry.get("at")))
+        except (KeyError, TypeError, ValueError):
+            pass  # a damaged entry: measure again
+    result = measure(model, workload, candidates, train=train, timer=timer or time.perf_counter)
+    if timer is None:
+        at = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+        probe_cache.store_entry(key, {**result.to_json(), "at": at, "load_average": os.getloadavg()})
+    return result
+
+
+def describe(result: ProbeResult, candidates: list[str], chosen: str, requested: str) -> str:
+    parts = []
+    for name in candidates:
+        sign = "≥ " if name in result.stopped else ""
+        bound = ERROR_BOUNDS[name]
+        mark = (
+            "" if result.errors[name] <= bound else f", error {result.errors[name]:.1e} > bound {bound:.0e}"
+        )
+        parts.append(f"{LABELS[name]} {sign}{result.seconds[name]:.3f} s{mark}")
+    where = f"cached {result.cached_at}" if result.cached_at else "measured now"
+    return f"precision {requested} -> {LABELS[chosen]}: probe ({where}) " + ", ".join(parts)
+
+
+def default_workload(model: nn.Module, train: bool) -> Workload:
+    """The model's blocks at its own resolution: 8 frames per call (inference), 2 (training)."""
+    patch = int(getattr(model, "patch_size", 16))
+    side = int(getattr(model, "default_resolution", 14 * patch))
+    return model_workload(model, default_grid(side, patch), 2 if train else 8)
+
+
+def resolve_precision(
+    requested: str,
+    device: torch.device,
+    model: nn.Module | None = None,
+    workload: Workload | None = None,
+    train: bool = False,
+    timer: Callable[[], float] | None = None,
+) -> Precision:
+    """The precision of a run of `model` on `device`; see the module doc.
+
+    Without a `model` (or with one that has no linears) nothing can be measured: `auto` on CPU
+    then means fp32. `bf16` where it does not run falls back to fp32 with a warning.
+    """
+    if requested not in REQUESTS or (train and requested == "int8"):
+        allowed = ", ".join(repr(r) for r in (REQUESTS[:3] if train else REQUESTS))
+        raise UserError(f"precision {requested!r}; allowed values: {allowed}")
+    if requested == "int8" and device.type != "cpu":
+        raise UserError(f"precision 'int8' is a CPU inference precision; this run is on {device}")
+    if requested == "bf16" or (requested == "auto" and device.type != "cpu"):
+        if probe_bf16(device):
+            return _from_name("bf16", device)
+        if requested == "bf16":
+            warnings.warn(f"bf16 autocast is not supported on {device}; running in fp32", stacklevel=2)
+        return _from_name("fp32", device)
+    if requested == "int8" or device.type != "cpu":
+        return _from_name(requested if requested == "int8" else "fp32", device)
+    candidates = cpu_candidates(requested, train)
+    if model is not None and workload is None:
+        workload = default_workload(model, train)
+    if len(candidates) == 1 or model is None or not workload.items:
+        precision = _from_name(candidates[0], device)
+        precision.notes.append(f"precision {requested} -> {LABELS[candidates[0]]} (nothing to compare)")
+        return precision
+    result = probe(model, device, workload, candidates, train=train, timer=timer)
+    chosen = choose(result, candidates)
+    precision = _from_name(chosen, device)
+    precision.seconds = dict(result.seconds)
+    precision.notes.append(describe(result, candidates, chosen, requested))
+    return precision

@@ -1,0 +1,185 @@
+import contextlib
+import random
+
+import pytest
+import torch
+from torch import nn
+
+from pano3d.errors import UserError
+from pano3d.layers.onednn_linear import OneDNNLinear, onednn_linear_supported
+from pano3d.layers.rope2d import RoPE2D
+from pano3d.layers.transformer_block import TransformerBlock
+from pano3d.runtime import precision as precision_module
+from pano3d.runtime.linear_modes import int8_supported
+from pano3d.runtime.precision import (
+    ERROR_BOUNDS,
+    ProbeResult,
+    choose,
+    cpu_candidates,
+    measure,
+    probe_bf16,
+    resolve_precision,
+)
+from pano3d.runtime.workload import model_workload
+
+CPU = torch.device("cpu")
+
+
+class TinyModel(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        rope = RoPE2D()
+        self.blocks = nn.ModuleList(TransformerBlock(32, 2, rope=rope) for _ in range(3))
+        self.head = nn.Linear(32, 8)
+
+
+def _running_candidate(model: nn.Module) -> str:
+    """Which candidate the probe is running now, read from the model's state."""
+    if any(type(m).__name__ == "Linear" and "quantized" in type(m).__module__ for m in model.modules()):
+        return "int8"
+    if torch.is_autocast_enabled("cpu"):
+        return "bf16"
+    return "fp32+onednn" if any(type(m) is OneDNNLinear for m in model.modules()) else "fp32"
+
+
+class FakeTimer:
+    """A clock that advances by `cost[candidate]` per timed call (the call ends at the 2nd read)."""
+
+    def __init__(self, model: nn.Module, cost: dict[str, float]) -> None:
+        self.model, self.cost, self.now, self.reads = model, cost, 0.0, 0
+
+    def __call__(self) -> float:
+        self.reads += 1
+        if self.reads % 2 == 0:
+            self.now += self.cost[_running_candidate(self.model)]
+        return self.now
+
+
+def _all_candidates(monkeypatch) -> None:
+    """Offer every candidate whatever this CPU supports (the fake timer decides what is fast)."""
+    monkeypatch.setattr(
+        precision_module,
+        "cpu_candidates",
+        lambda requested, train: ["fp32", "fp32+onednn", "int8", "bf16"] if requested == "auto" else ["fp32"],
+    )
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_auto_never_picks_a_candidate_its_probe_measured_slower(seed, monkeypatch):
+    if not (onednn_linear_supported() and int8_supported() and probe_bf16(CPU)):
+        pytest.skip("needs oneDNN linears, int8 and bf16 autocast on this CPU")
+    _all_candidates(monkeypatch)
+    rng = random.Random(seed)
+    model = TinyModel().eval()
+    cost = {c: rng.choice([0.5, 1.0, 2.0, 4.0, 8.0]) + rng.random() * 0.1 for c in ERROR_BOUNDS}
+    timer = FakeTimer(model, cost)
+    chosen = resolve_precision(
+        "auto", CPU, model=model, workload=model_workload(model, (4, 4), 2), timer=timer
+    )
+    seconds = chosen.seconds
+    picked = {"fp32": "fp32", "bf16": "bf16", "int8": "int8"}[chosen.name]
+    picked = "fp32+onednn" if chosen.linears == "onednn" and chosen.name == "fp32" else picked
+    # nothing within its bound measured faster than the pick
+    errors = measure(model, model_workload(model, (4, 4), 2), list(cost), timer=FakeTimer(model, cost)).errors
+    for name, value in seconds.items():
+        if errors[name] <= ERROR_BOUNDS[name]:
+            assert seconds[picked] <= value, (picked, name, seconds)
+    assert min(cost, key=lambda c: cost[c] if errors[c] <= ERROR_BOUNDS[c] else 1e9) == picked
+    assert "probe" in chosen.notes[0] and f"{seconds[picked]:.3f} s" in chosen.notes[0]
+
+
+def test_probe_times_every_item_weighted_by_count():
+    model = TinyModel().eval()
+    workload = model_workload(model, (4, 4), 2)
+    assert [(i.kind, i.count) for i in workload.items] == [("block", 3), ("linear", 1)]
+    result = measure(model, workload, ["fp32"], timer=FakeTimer(model, {"fp32": 1.0}), repeats=2)
+    assert result.seconds == {"fp32": pytest.approx(4.0)}  # 3 blocks + 1 linear, 1 s per call
+    assert result.errors == {"fp32": 0.0}
+
+
+def test_a_slow_candidate_is_stopped_early_and_never_chosen():
+    model = TinyModel().eval()
+    workload = model_workload(model, (4, 4), 2)
+    candidates = ["fp32", "fp32+onednn"] if onednn_linear_supported() else ["fp32"]
+    if len(candidates) == 1:
+        pytest.skip("oneDNN linears unavailable")
+    timer = FakeTimer(model, {"fp32": 1.0, "fp32+onednn": 50.0})
+    result = measure(model, workload, candidates, timer=timer)
+    assert result.stopped == ["fp32+onednn"] and result.seconds["fp32+onednn"] > result.seconds["fp32"]
+    assert choose(result, candidates) == "fp32"
+
+
+def test_choice_respects_error_bounds():
+    result = ProbeResult({"fp32": 2.0, "int8": 1.0, "bf16": 1.5}, {"fp32": 0.0, "int8": 0.5, "bf16": 1e-3})
+    assert choose(result, ["fp32", "int8", "bf16"]) == "bf16"  # int8 is faster but out of bound
+    result.errors["bf16"] = 0.5
+    assert choose(result, ["fp32", "int8", "bf16"]) == "fp32"
+
+
+def test_fp32_kernels_and_int8_are_close_to_the_reference():
+    model = TinyModel().eval()
+    workload = model_workload(model, (4, 4), 2)
+    candidates = [c for c in cpu_candidates("auto", train=False) if c != "bf16"]
+    result = measure(model, workload, candidates)
+    assert result.errors["fp32"] == 0.0
+    if "fp32+onednn" in result.errors:
+        assert result.errors["fp32+onednn"] <= 1e-5
+    if "int8" in result.errors:
+        assert 0 < result.errors["int8"] <= 0.1
+
+
+def test_probe_leaves_the_model_unchanged():
+    model = TinyModel().eval()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    resolve_precision("auto", CPU, model=model, workload=model_workload(model, (4, 4), 2))
+    after = model.state_dict()
+    assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
+    assert all(type(m) in (nn.Linear, OneDNNLinear) for m in model.modules() if "Linear" in type(m).__name__)
+
+
+def test_training_probe_compares_fp32_and_bf16_with_gradients(monkeypatch):
+    if not probe_bf16(CPU):
+        pytest.skip("no bf16 autocast on this CPU")
+    model = TinyModel()
+    timer = FakeTimer(model, {"fp32": 1.0, "bf16": 3.0})
+    chosen = resolve_precision("auto", CPU, model=model, train=True, timer=timer)
+    assert chosen.name == "fp32" and set(chosen.seconds) == {"fp32", "bf16"}
+    assert all(p.grad is None for p in model.parameters())  # the probe's gradients are dropped
+    chosen = resolve_precision(
+        "auto", CPU, model=model, train=True, timer=FakeTimer(model, {"fp32": 3.0, "bf16": 1.0})
+    )
+    assert chosen.name == "bf16"
+
+
+def test_explicit_requests():
+    assert resolve_precision("fp32", CPU).dtype is None
+    assert isinstance(resolve_precision("fp32", CPU).autocast(), contextlib.nullcontext)
+    assert resolve_precision("int8", CPU).linears == "int8"
+    assert resolve_precision("auto", CPU).name == "fp32"  # nothing to measure without a model
+    with pytest.raises(UserError, match="CPU inference"):
+        resolve_precision("int8", torch.device("cuda"))
+    with pytest.raises(UserError, match="allowed values"):
+        resolve_precision("int8", CPU, train=True)
+    with pytest.raises(UserError, match="allowed values"):
+        resolve_precision("fp16", CPU)
+
+
+def test_bf16_probe_failure_falls_back_to_fp32(monkeypatch):
+    def broken_autocast(*args, **kwargs):
+        raise RuntimeError("no bf16 kernels here")
+
+    monkeypatch.setattr(precision_module.torch, "autocast", broken_autocast)
+    assert probe_bf16(CPU) is False
+    with pytest.warns(UserWarning, match="not supported"):
+        assert resolve_precision("bf16", CPU).name == "fp32"
+
+
+def test_bf16_probe_rejects_wrong_dtype(monkeypatch):
+    monkeypatch.setattr(precision_module.torch, "autocast", lambda *a, **k: contextlib.nullcontext())
+    assert probe_bf16(CPU) is False
+
+
+def test_cuda_auto_follows_is_bf16_supported(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
+    assert probe_bf16(torch.device("cuda")) is False
+    assert resolve_precision("auto", torch.device("cuda")).name == "fp32"
