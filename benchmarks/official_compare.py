@@ -224,7 +224,9 @@ def main() -> None:
     parser.add_argument(
         "--no-plain-side", action="store_true", help="skip the run of ours with plain nn.Linear (MKL sgemm)"
     )
-    parser.add_argument("-o", "--output", default="benchmarks/results/official_compare.json")
+    parser.add_argument(
+        "-o", "--output", default=None, help="default benchmarks/results/official_compare_<cpu kind>.json"
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -252,7 +254,9 @@ def main() -> None:
             )
         print(f"        load average before {r['load_average_before']} after {r['load_average_after']}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    out = Path(args.output)
+    from pano3d.utils.machine import cpu_kind
+
+    out = Path(args.output or f"benchmarks/results/official_compare_{cpu_kind()}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     info = {"machine": machine_info(), "threads": torch.get_num_threads(), "peak_rss_mb": peak}
     out.write_text(json.dumps({**info, "results": results}, indent=2) + "\n")

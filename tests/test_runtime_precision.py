@@ -30,7 +30,8 @@ class TinyModel(nn.Module):
         super().__init__()
         rope = RoPE2D()
         self.blocks = nn.ModuleList(TransformerBlock(32, 2, rope=rope) for _ in range(3))
-        self.head = nn.Linear(32, 8)
+        self.head = nn.Linear(32, 512)
+        self.tiny = nn.Linear(4, 4)  # < 2 % of the weights: left out of the probe
 
 
 def _running_candidate(model: nn.Module) -> str:

@@ -84,7 +84,20 @@ def model_workload(model: nn.Module, grid: tuple[int, int], batch: int) -> Workl
             signature = ("linear", module.in_features, module.out_features, module.bias is not None)
             item = by_signature.setdefault(signature, WorkItem("linear", path, 0, signature[1:]))
             item.count += 1
-    return Workload(list(by_signature.values()), max(1, int(batch)), (int(grid[0]), int(grid[1])))
+    items = list(by_signature.values())
+    total = sum(_weight_elements(model, i) for i in items)
+    # linears that hold < MIN_SHARE of the weights cost little and are left out of the probe
+    items = [i for i in items if i.kind == "block" or _weight_elements(model, i) >= MIN_SHARE * total]
+    return Workload(items, max(1, int(batch)), (int(grid[0]), int(grid[1])))
+
+
+MIN_SHARE = 0.02
+
+
+def _weight_elements(model: nn.Module, item: WorkItem) -> int:
+    """Weight elements the item stands for (a proxy of its FLOPs per token), all copies counted."""
+    module = model.get_submodule(item.path)
+    return item.count * sum(p.numel() for p in module.parameters() if p.dim() >= 2)
 
 
 def _grid_positions(grid: tuple[int, int], batch: int) -> torch.Tensor:

@@ -19,6 +19,16 @@ def cpu_model_and_flags() -> tuple[str, list[str]]:
     return model, flags
 
 
+def cpu_kind(flags: list[str] | None = None) -> str:
+    """A short name of the CPU's fastest matrix / SIMD path, for keying per-CPU results:
+    "amx", "avx512bf16", "avx512", "avx2" or "generic" (x86 flags; other CPUs are "generic")."""
+    flags = set(cpu_model_and_flags()[1] if flags is None else flags)
+    for kind, needed in (("amx", "amx_tile"), ("avx512bf16", "avx512_bf16"), ("avx512", "avx512f")):
+        if needed in flags:
+            return kind
+    return "avx2" if {"avx2", "fma"} <= flags else "generic"
+
+
 def machine_info() -> dict:
     """CPU model, the SIMD / matrix flags that matter for speed, library versions and threads."""
     import numpy as np
@@ -30,6 +40,7 @@ def machine_info() -> dict:
         "cpu_model": model,
         "cpu_count": os.cpu_count(),
         "cpu_flags": interesting,
+        "cpu_kind": cpu_kind(flags),
         "torch": torch.__version__,
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "torch_threads": torch.get_num_threads(),

@@ -118,10 +118,12 @@ def generate_scene(
     size: tuple[int, int] = DEFAULT_SIZE,
     name: str | None = None,
     shadows: bool = True,
+    threads: int | None = None,
 ) -> SceneData:
     """Build, lay out and render one random scene; the same arguments always give identical arrays.
 
-    size is (width, height) in pixels.
+    size is (width, height) in pixels. threads: frames rendered at once (None: one per usable CPU,
+    at most 4); the arrays do not depend on it.
     """
     if frames < 1:
         raise UserError(f"frames must be >= 1, got {frames}")
@@ -130,7 +132,7 @@ def generate_scene(
     geometry = build_scene(rng)
     renderer = Renderer(geometry, shadows=shadows, exposure=float(rng.uniform(0.9, 1.2)))
     c2w, intrinsics = camera_path(rng, geometry, frames, width, height, first_hit=renderer.caster.first_hit)
-    rendered = [renderer.render(c2w[i], intrinsics[i], width, height) for i in range(frames)]
+    rendered = renderer.render_many(c2w, intrinsics, width, height, threads)
     return SceneData(
         name=name or f"synth_{int(seed):010d}",
         seed=int(seed),

@@ -8,6 +8,8 @@ coordinates, as in OpenCV.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,6 +114,22 @@ class Renderer:
             semantic=semantic.reshape(height, width),
             instance=instance.reshape(height, width),
         )
+
+    def render_many(
+        self, c2w: np.ndarray, intrinsics: np.ndarray, width: int, height: int, threads: int | None = None
+    ) -> list[Frame]:
+        """c2w (F, 4, 4), intrinsics (F, 3, 3) -> F frames, `threads` at a time (None: one per usable
+        CPU, at most 4). Frames are independent and numpy / embree release the GIL in the heavy
+        parts, so threads scale on idle cores; the frames are the same for any `threads`."""
+        frames = len(c2w)
+        if threads is None:
+            usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+            threads = min(4, usable or 1)
+        threads = max(1, min(int(threads), frames))
+        if threads == 1:
+            return [self.render(c2w[i], intrinsics[i], width, height) for i in range(frames)]
+        with ThreadPoolExecutor(threads) as pool:
+            return list(pool.map(lambda i: self.render(c2w[i], intrinsics[i], width, height), range(frames)))
 
     def _shade(self, points: np.ndarray, directions: np.ndarray, face: np.ndarray) -> np.ndarray:
         """Linear RGB radiance of hit points (M, 3) seen along directions (M, 3). Only the first

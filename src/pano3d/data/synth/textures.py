@@ -118,9 +118,11 @@ def lattice_noise(points: np.ndarray) -> np.ndarray:
     ys = (cell[:, 1] << _NOISE_BITS, nxt[:, 1] << _NOISE_BITS)
     zs = (cell[:, 2], nxt[:, 2])
     fx, fy, fz = frac[:, 0], frac[:, 1], frac[:, 2]
+    gz = 1 - fz
 
-    def along_z(x, y):
-        return table[x + y + zs[0]] * (1 - fz) + table[x + y + zs[1]] * fz
+    def along_z(x, y):  # x + y once per corner pair; np.take: same values as table[...], faster
+        xy = x + y
+        return np.take(table, xy + zs[0]) * gz + np.take(table, xy + zs[1]) * fz
 
     near = along_z(xs[0], ys[0]) * (1 - fy) + along_z(xs[0], ys[1]) * fy
     far = along_z(xs[1], ys[0]) * (1 - fy) + along_z(xs[1], ys[1]) * fy

@@ -111,6 +111,7 @@ class _SceneJob:
     size: tuple[int, int]
     image_format: str
     mesh: bool
+    threads: int | None = None  # render threads per scene (1 when worker processes run in parallel)
 
 
 def scene_name(index: int) -> str:
@@ -119,7 +120,7 @@ def scene_name(index: int) -> str:
 
 def _generate_one(job: _SceneJob, index: int) -> str:
     name = scene_name(index)
-    scene = generate_scene(scene_seed(job.seed, index), job.frames, job.size, name=name)
+    scene = generate_scene(scene_seed(job.seed, index), job.frames, job.size, name=name, threads=job.threads)
     write_scene(
         scene,
         Path(job.out) / name,
@@ -162,7 +163,10 @@ def generate_dataset(
         raise UserError(f"--frames must be >= 1, got {frames}")
     out = Path(out)
     _check_output(out)
-    job = _SceneJob(str(out), int(seed), int(frames), (int(size[0]), int(size[1])), image_format, bool(mesh))
+    job = _SceneJob(
+        str(out), int(seed), int(frames), (int(size[0]), int(size[1])), image_format, bool(mesh),
+        threads=None if workers == 1 else 1,
+    )
     bar = tqdm(total=scenes, desc="scenes", unit="scene", disable=not progress)
     names = []
     try:
