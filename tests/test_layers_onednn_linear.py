@@ -144,6 +144,8 @@ def test_other_dtypes_fall_back():
 @needs_onednn
 @pytest.mark.parametrize("dtype", [None, torch.bfloat16])
 def test_inference_context_prepacks_under_bf16_only_and_frees_on_exit(dtype):
+    if dtype is not None and not onednn_linear.onednn_linear_supported(dtype):
+        pytest.skip("bf16 oneDNN linear unavailable on this CPU")
     torch.manual_seed(2)
     model = nn.Sequential(nn.Linear(8, 8))
     x = torch.randn(2, 8)

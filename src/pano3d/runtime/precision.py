@@ -157,7 +157,7 @@ def _candidate(model: nn.Module, name: str, train: bool) -> Iterator[None]:
 def _one_call(run: Callable[[], torch.Tensor], train: bool, timer: Callable[[], float]):
     start = timer()
     out = run()
-    if train:
+    if train and out.requires_grad:  # blocks of a frozen part have nothing to back-propagate
         out.float().square().mean().backward()
     return timer() - start, out.detach().float()
 
