@@ -79,9 +79,12 @@ def time_one_scene(seed: int, frames: int, size: tuple[int, int], write: bool) -
     scene = generate_scene(seed, frames, size)
     t = record("generate_scene", t)
     renderer = Renderer(scene.geometry)
-    for i in range(frames):  # the rendering part alone, same cameras
-        renderer.render(scene.camera_poses[i], scene.intrinsics[i], *size)
-    t = record("render_only", t)
+    # the rendering part alone, same cameras: on threads (the default) and on one thread, in an
+    # order that alternates between scenes so a background load hits both alike
+    sides = [("render_only", None), ("render_only_1_thread", 1)]
+    for name, threads in sides if seed % 2 == 0 else sides[::-1]:
+        renderer.render_many(scene.camera_poses, scene.intrinsics, *size, threads=threads)
+        t = record(name, t)
     if write:
         with tempfile.TemporaryDirectory() as tmp:
             write_scene(scene, Path(tmp) / "scene", mesh_max_edge=None)
@@ -139,6 +142,7 @@ def main() -> None:
     total_frames = args.frames * args.scenes
     serial_stages = summarise(serial, args.frames)
     render_only = serial_stages["render_only"]
+    one_thread = serial_stages["render_only_1_thread"]
     result = {
         "machine": info,
         "config": {"scenes": args.scenes, "frames": args.frames, "size": size, "workers": args.workers},
@@ -146,6 +150,7 @@ def main() -> None:
             "stages": serial_stages,
             "frames_per_s_render_wall": 1000 / render_only["per_frame_wall_ms"],
             "frames_per_s_render_cpu": 1000 / render_only["per_frame_cpu_ms"],
+            "frames_per_s_render_1_thread_wall": 1000 / one_thread["per_frame_wall_ms"],
             "frames_per_s_generate_wall": 1000 / serial_stages["generate_scene"]["per_frame_wall_ms"],
             "frames_per_s_generate_cpu": 1000 / serial_stages["generate_scene"]["per_frame_cpu_ms"],
             "wall_s_all_stages": serial_wall,
@@ -164,6 +169,8 @@ def main() -> None:
     print(f"{'stage (1 process)':<22}{'wall ms/frame':>15}{'cpu ms/frame':>15}")
     for stage, values in serial_stages.items():
         print(f"{stage:<22}{values['per_frame_wall_ms']:>15.1f}{values['per_frame_cpu_ms']:>15.1f}")
+    one = result["serial"]["frames_per_s_render_1_thread_wall"]
+    print(f"{'render frames/s, 1 thread (wall)':<22}{one:>15.1f}")
     print(f"{'render frames/s':<22}{result['serial']['frames_per_s_render_wall']:>15.1f}"
           f"{result['serial']['frames_per_s_render_cpu']:>15.1f}")  # fmt: skip
     generate = result["serial"]
