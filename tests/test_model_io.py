@@ -176,3 +176,14 @@ def test_bfloat16_folder_with_provenance(tmp_path, tiny_model):
         if value.is_floating_point():
             torch.testing.assert_close(got, value.to(torch.bfloat16).float(), rtol=0, atol=0)
     assert model_io.read_provenance(tiny_model.save_pretrained(tmp_path / "plain")) == {}
+
+
+def test_loading_a_small_model_draws_no_random_numbers(tmp_path, tiny_model):
+    folder = tiny_model.save_pretrained(tmp_path / "model")
+    torch.manual_seed(5)
+    expected = torch.rand(3)
+    torch.manual_seed(5)
+    loaded = Pano3D.from_pretrained(folder)  # built on the CPU (< META_BUILD_MIN_PARAMS), RNG restored
+    assert torch.equal(torch.rand(3), expected)
+    for a, b in zip(tiny_model.state_dict().values(), loaded.state_dict().values()):
+        assert torch.equal(a, b)

@@ -66,12 +66,15 @@ def resolve_model_path(path_or_name: str | Path) -> Path:
 
 
 # Below this many parameters a model is built on the CPU with its random init (~20 ns a parameter)
-# rather than on the meta device, whose first use imports torch._dynamo (~3 s of CPU here).
+# rather than on the meta device, whose first use imports torch._dynamo (~3 s of CPU here). The
+# global RNG is restored afterwards, so loading draws no random numbers either way.
 META_BUILD_MIN_PARAMS = 100_000_000
 
 
-def _build_device(state: dict[str, torch.Tensor]) -> torch.device:
-    return torch.device("meta" if sum(t.numel() for t in state.values()) >= META_BUILD_MIN_PARAMS else "cpu")
+def _build_device(state: dict[str, torch.Tensor]):
+    if sum(t.numel() for t in state.values()) >= META_BUILD_MIN_PARAMS:
+        return torch.device("meta")
+    return torch.random.fork_rng(devices=[])
 
 
 def load_pano3d(
@@ -87,10 +90,9 @@ def load_pano3d(
     architecture, config_dict, state = load_backbone_folder(path)
     # weights may be stored in half precision to keep folders small; the model computes in fp32
     state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
-    build_device = _build_device(state)
     if architecture == ARCHITECTURE:
         config = from_dict(Pano3DConfig, config_dict, prefix="config")
-        with build_device:  # no random init of weights that are overwritten anyway (large models)
+        with _build_device(state):  # no random init of weights that are overwritten (large models)
             model = Pano3D(config)
         load_state_strict(model, state, where=f"model folder {path}", assign=True)
         return _checked_materialised(model, path).to(device)
@@ -102,7 +104,7 @@ def load_pano3d(
             if head is not None
             else HeadConfig(),
         )
-        with build_device:
+        with _build_device(state):
             backbone = build_backbone(config)
         load_state_strict(backbone, state, where=f"model folder {path}", assign=True)
         model = _checked_materialised(Pano3D(config, backbone=backbone), path)
