@@ -100,7 +100,7 @@ def _weight_elements(model: nn.Module, item: WorkItem) -> int:
     return item.count * sum(p.numel() for p in module.parameters() if p.dim() >= 2)
 
 
-def _grid_positions(grid: tuple[int, int], batch: int) -> torch.Tensor:
+def grid_positions(grid: tuple[int, int], batch: int) -> torch.Tensor:
     """(batch, rows*cols, 2) int64 (y, x) patch positions."""
     rows, cols = grid
     y, x = torch.meshgrid(torch.arange(rows), torch.arange(cols), indexing="ij")
@@ -120,7 +120,7 @@ def item_runner(model: nn.Module, item: WorkItem, workload: Workload) -> Callabl
         return lambda: module(x)
     dim = item.signature[0]
     x = torch.randn(workload.batch, workload.tokens, dim, generator=generator).to(device)
-    pos = _grid_positions(workload.grid, workload.batch).to(device)
+    pos = grid_positions(workload.grid, workload.batch).to(device)
 
     def run() -> torch.Tensor:
         y = x + module.attn(module.norm1(x), pos)
