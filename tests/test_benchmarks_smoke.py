@@ -130,3 +130,8 @@ def test_official_compare_needs_the_official_code(tmp_path):
         capture_output=True, text=True, timeout=120, env=env, cwd=ROOT,
     )  # fmt: skip
     assert proc.returncode != 0 and "pi3" in proc.stderr
+
+
+def test_block_profile_tiny():
+    out = _run("block_profile.py", "--frames", "1", "--dim", "64", "--heads", "2", "--calls", "1")
+    assert "mkl linears" in out and "onednn linears" in out and "load" in out
