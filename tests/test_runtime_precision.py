@@ -155,7 +155,8 @@ def test_training_probe_compares_fp32_and_bf16_with_gradients(monkeypatch):
 def test_explicit_requests():
     assert resolve_precision("fp32", CPU).dtype is None
     assert isinstance(resolve_precision("fp32", CPU).autocast(), contextlib.nullcontext)
-    assert resolve_precision("int8", CPU).linears == "int8"
+    if int8_supported():
+        assert resolve_precision("int8", CPU).linears == "int8"
     assert resolve_precision("auto", CPU).name == "fp32"  # nothing to measure without a model
     with pytest.raises(UserError, match="CPU inference"):
         resolve_precision("int8", torch.device("cuda"))
@@ -184,3 +185,10 @@ def test_cuda_auto_follows_is_bf16_supported(monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
     assert probe_bf16(torch.device("cuda")) is False
     assert resolve_precision("auto", torch.device("cuda")).name == "fp32"
+
+
+def test_int8_without_a_quantized_engine_falls_back_to_fp32(monkeypatch):
+    monkeypatch.setattr(precision_module, "int8_supported", lambda: False)
+    with pytest.warns(UserWarning, match="int8"):
+        assert resolve_precision("int8", CPU).name == "fp32"
+    assert "int8" not in cpu_candidates("auto", train=False)

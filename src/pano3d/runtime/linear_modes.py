@@ -16,6 +16,7 @@ are left `OneDNNLinear` after an `onednn` run, which is the same function as `nn
 from __future__ import annotations
 
 import contextlib
+import functools
 import warnings
 from collections.abc import Iterator
 
@@ -27,6 +28,7 @@ from pano3d.layers.onednn_linear import OneDNNLinear, clear_prepacked, restore_l
 LINEAR_MODES = ("mkl", "onednn", "int8")
 
 
+@functools.cache
 def int8_supported() -> bool:
     """Whether torch's dynamic int8 linear runs here (a quantized engine is built in)."""
     engines = [e for e in torch.backends.quantized.supported_engines if e != "none"]

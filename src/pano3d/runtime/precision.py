@@ -300,6 +300,9 @@ def resolve_precision(
         if requested == "bf16":
             warnings.warn(f"bf16 autocast is not supported on {device}; running in fp32", stacklevel=2)
         return _from_name("fp32", device)
+    if requested == "int8" and not int8_supported():
+        warnings.warn("int8 linears do not run with this torch build; running in fp32", stacklevel=2)
+        return _from_name("fp32", device)
     if requested == "int8" or device.type != "cpu":
         return _from_name(requested if requested == "int8" else "fp32", device)
     candidates = cpu_candidates(requested, train)
