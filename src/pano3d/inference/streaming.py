@@ -52,10 +52,13 @@ from pano3d.geometry.lifting import reconcile_points
 from pano3d.inference.inputs import load_image
 from pano3d.inference.online import KeyframeState, render_chunk, update_keyframes
 from pano3d.inference.postprocess import PostprocessConfig, segment_queries
-from pano3d.inference.predictor import PredictOptions, cameras_from_geometry, postprocess_for
+from pano3d.inference.predictor import (
+    PredictOptions,
+    cameras_from_geometry,
+    postprocess_for,
+    resolve_run_precision,
+)
 from pano3d.inference.resize import fit_frame, online_target_size
-from pano3d.layers.onednn_linear import onednn_inference
-from pano3d.runtime.precision import resolve_precision
 from pano3d.utils.atomic import atomic_dir
 
 _COUNT_WIDTH = 12  # the vertex count is written zero-padded to this width, then patched in place
@@ -116,7 +119,7 @@ class FrameFiles:
 class StreamingOptions:
     """keyframes: how many linspace keyframes feed the update pass (ignored with keyframe_indices).
     chunk: frames rendered per `model.render` call. resolution: long side of the online backbone
-    (None: the model's own). precision: 'auto' | 'bf16' | 'fp32'. write_npz / write_ply: outputs."""
+    (None: the model's own). precision: 'auto' | 'bf16' | 'fp32' | 'int8'. write_npz / write_ply: outputs."""
 
     keyframes: int = 20
     keyframe_indices: list[int] | None = None
@@ -211,29 +214,31 @@ def stream_predict(
     start = time.perf_counter()
     device = torch.device(options.device)
     model = model.eval().to(device)
-    precision = resolve_precision(options.precision, device)
     config = postprocess_for(options, model)
     class_names = list(model.class_names)
     is_thing = np.asarray(model.thing_classes, bool)
 
-    with onednn_inference(model, device, precision.dtype):
-        # ------------------------------------------------------------ keyframes
-        if keyframe_frames is not None:
-            key_items = [_named(item, i) for i, item in enumerate(keyframe_frames)]
-            keyframes = list(range(len(key_items)))
-        else:
-            if not (hasattr(frames, "__len__") and hasattr(frames, "__getitem__")):
-                raise UserError("frames is a plain iterator: pass keyframe_frames (the keyframe images)")
-            num = len(frames)
-            if num == 0:
-                raise UserError("no frames to predict on")
-            keyframes = options.keyframe_indices or linspace_keyframes(num, options.keyframes)
-            key_items = [_named(frames[i], i) for i in keyframes]
-        if not key_items:
-            raise UserError("no keyframes to predict on")
-        first = key_items[0][1]
-        resolution = options.resolution or model.default_resolution
-        size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size, options.crop)
+    # ------------------------------------------------------------ keyframes
+    if keyframe_frames is not None:
+        key_items = [_named(item, i) for i, item in enumerate(keyframe_frames)]
+        keyframes = list(range(len(key_items)))
+    else:
+        if not (hasattr(frames, "__len__") and hasattr(frames, "__getitem__")):
+            raise UserError("frames is a plain iterator: pass keyframe_frames (the keyframe images)")
+        num = len(frames)
+        if num == 0:
+            raise UserError("no frames to predict on")
+        keyframes = options.keyframe_indices or linspace_keyframes(num, options.keyframes)
+        key_items = [_named(frames[i], i) for i in keyframes]
+    if not key_items:
+        raise UserError("no keyframes to predict on")
+    first = key_items[0][1]
+    resolution = options.resolution or model.default_resolution
+    size = online_target_size(first.shape[0], first.shape[1], resolution, model.patch_size, options.crop)
+    patch = model.patch_size
+    grid = (size[0] // patch, size[1] // patch)
+    precision = resolve_run_precision(model, options.precision, device, grid, options.chunk)
+    with precision.applied(model):
         with torch.inference_mode():
             key_tensor = _to_tensor([fit_frame(img, size, options.crop)[0] for _, img in key_items], device)
             state = update_keyframes(model, key_tensor, precision.autocast)
@@ -295,6 +300,7 @@ def stream_predict(
                 "keyframes": keyframes,
                 "size": list(size),
                 "precision": precision.name,
+                "precision_notes": precision.notes,
                 "class_names": class_names,
                 "is_thing": is_thing.tolist(),
                 "instance_ids": "thing query k -> k + 1; stuff class c -> num_queries + 1 + c; 0 none",

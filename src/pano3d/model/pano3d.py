@@ -29,7 +29,7 @@ from pano3d.heads.class_head import TextClassHead
 from pano3d.heads.head import Pano3DHead
 from pano3d.heads.mask_decoder import SegmentationOutput
 from pano3d.model.config import Pano3DConfig
-from pano3d.model.io import load_state_into, read_pano3d_folder, save_pano3d
+from pano3d.model.io import build_context, load_state_into, read_pano3d_folder, save_pano3d
 
 
 @dataclass
@@ -306,7 +306,7 @@ class Pano3D(nn.Module):
         """Load a Pano3D folder, a backbone-only folder (fresh head from `head`, a `HeadConfig`, or
         defaults) or a shipped model name (`pano3d.model.io.read_pano3d_folder`)."""
         path, config, state, backbone_only = read_pano3d_folder(path_or_name, head)
-        with torch.device("meta"):  # no random init of weights that are overwritten anyway
+        with build_context(state):  # no random init of weights that are overwritten (large models)
             backbone = build_backbone(config) if backbone_only else None
             model = None if backbone_only else cls(config)
         if backbone_only:
