@@ -231,9 +231,10 @@ def _stream_source(args: argparse.Namespace):
 def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
     from tqdm import tqdm
 
+    from pano3d.backbones.online.keyframes import linspace_keyframes
     from pano3d.export.stream_outputs import write_stream_outputs
     from pano3d.inference.stream_sources import VideoFrames
-    from pano3d.inference.streaming import StreamingOptions, linspace_indices, stream_predict
+    from pano3d.inference.streaming import StreamingOptions, stream_predict
     from pano3d.prediction import resolve_min_confidence
 
     frames = _stream_source(args)
@@ -257,7 +258,7 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
     )
     keyframes = None
     if isinstance(frames, VideoFrames):
-        keyframes = frames.frames_at(linspace_indices(total, streaming.keyframes))
+        keyframes = frames.frames_at(linspace_keyframes(total, streaming.keyframes))
     summary = stream_predict(model, frames, args.output, streaming, keyframe_frames=keyframes)
     bar.close()
     head = model.config.head
