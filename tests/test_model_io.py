@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 
@@ -187,3 +188,16 @@ def test_loading_a_small_model_draws_no_random_numbers(tmp_path, tiny_model):
     assert torch.equal(torch.rand(3), expected)
     for a, b in zip(tiny_model.state_dict().values(), loaded.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_round_trip_with_the_small_model_options(tmp_path):
+    """The optional pixel stem and dense read-outs load back whole (no tensor left on the meta
+    device) and give bit-identical outputs."""
+    torch.manual_seed(0)
+    config = pano3d_preset("tiny_all_to_all")
+    config = dataclasses.replace(config, head=dataclasses.replace(config.head, stem_channels=8, dense_aux=True))
+    model = Pano3D(config).eval()
+    loaded = Pano3D.from_pretrained(model.save_pretrained(tmp_path / "model")).eval()
+    with torch.no_grad():
+        a, b = model.forward_all(IMAGES), loaded.forward_all(IMAGES)
+    assert torch.equal(a.segmentation.mask_logits, b.segmentation.mask_logits)
