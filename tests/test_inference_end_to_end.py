@@ -160,6 +160,7 @@ def test_export_threshold_follows_the_model_recommendation(assets):
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])  # dense weights; bf16 prepacked
 def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, precision, monkeypatch):
+    from pano3d.inference import predictor as predictor_module
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.layers import onednn_linear
     from pano3d.runtime import linear_modes
@@ -183,17 +184,52 @@ def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, preci
     assert any(type(m) is onednn_linear.OneDNNLinear for m in model.modules())
     assert not any(onednn_linear._PREPACKED.get(m) for m in model.modules())  # freed after the call
     assert any(n.startswith(f"precision {precision}") for n in fast.notes)
-    monkeypatch.setattr(precision_module, "cpu_candidates", lambda requested, train: ["fp32"])
-    plain_options = PredictOptions(resolution=64, precision="fp32", render_chunk=4)
-    plain = Predictor(model, plain_options).predict(list(scene.images))
-    assert not any(type(m) is onednn_linear.OneDNNLinear for m in model.modules())  # MKL run
+    # the reference: the same compute dtype with plain nn.Linear (F.linear; MKL in fp32)
+    dtype = torch.bfloat16 if precision == "bf16" else None
+    plain_precision = lambda *args, **kwargs: precision_module.Precision("cpu", dtype, "mkl")  # noqa: E731
+    monkeypatch.setattr(predictor_module, "resolve_run_precision", plain_precision)
+    plain = Predictor(model, PredictOptions(resolution=64, render_chunk=4)).predict(list(scene.images))
+    assert not any(type(m) is onednn_linear.OneDNNLinear for m in model.modules())  # plain run
     if precision == "fp32":
         np.testing.assert_allclose(fast.points, plain.points, rtol=1e-4, atol=1e-5)
         np.testing.assert_array_equal(fast.semantic, plain.semantic)
-    else:  # bf16 rounding: the same function, not the same bits
+    else:
+        # Prepacked oneDNN bf16 vs bf16 autocast through F.linear: bit-identical points on the AVX2
+        # EPYC (max |diff| 0.0); the bound allows one bf16 rounding step (2**-8) of the largest point
+        # where another CPU's kernels block the sums differently.
         scale = np.abs(plain.points).max()
-        assert np.abs(fast.points - plain.points).max() <= 3e-2 * scale
-        assert (fast.semantic == plain.semantic).mean() >= 0.95
+        np.testing.assert_allclose(fast.points, plain.points, rtol=2**-8, atol=2**-8 * scale)
+        assert (fast.semantic == plain.semantic).mean() >= 0.99  # identical on the AVX2 EPYC
+
+
+def test_bf16_prediction_stays_near_fp32(assets):
+    """bf16 autocast changes the network's outputs by rounding only; the points' post-processing
+    (`reconcile_points`: a point whose residual to its own depth exceeds rtol is moved to that
+    depth) is a step at rtol, so the few pixels whose residual sits at the step may move far.
+    Measured on the AVX2 EPYC (random-weight tiny model, scene 13): 13 of 20480 pixels changed
+    side (residual 0.5008 fp32 vs 0.4941 bf16 at rtol 0.5), moving up to 1.45 (14.6 % of the
+    largest |coordinate|, 9.98); every other pixel within 0.166, 99th percentile 0.047 (0.47 %)."""
+    from pano3d.inference import predictor as predictor_module
+    from pano3d.inference.predictor import PredictOptions, Predictor
+    from pano3d.runtime.precision import Precision
+
+    if not bf16_autocast():
+        pytest.skip(skip_reason("bf16 CPU autocast"))
+    model = Pano3D.from_pretrained(assets / "online")
+    images = list(generate_scene(13, frames=5, size=(64, 48)).images)
+    runs = {}
+    for name, dtype in (("fp32", None), ("bf16", torch.bfloat16)):
+        with pytest.MonkeyPatch.context() as patch:
+            chosen = lambda *args, dtype=dtype, **kwargs: Precision("cpu", dtype, "mkl")  # noqa: E731
+            patch.setattr(predictor_module, "resolve_run_precision", chosen)
+            runs[name] = Predictor(model, PredictOptions(resolution=64, render_chunk=4)).predict(images)
+    fp32, bf16 = runs["fp32"], runs["bf16"]
+    assert any(n.startswith("precision bf16") for n in bf16.notes)
+    scale = np.abs(fp32.points).max()
+    error = np.linalg.norm(bf16.points - fp32.points, axis=-1)
+    assert np.quantile(error, 0.99) <= 1e-2 * scale
+    assert (error <= 3e-2 * scale).mean() >= 0.99
+    assert (bf16.semantic == fp32.semantic).mean() >= 0.95
 
 
 @pytest.mark.parametrize(
