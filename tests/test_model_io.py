@@ -195,7 +195,8 @@ def test_round_trip_with_the_small_model_options(tmp_path):
     device) and give bit-identical outputs."""
     torch.manual_seed(0)
     config = pano3d_preset("tiny_all_to_all")
-    config = dataclasses.replace(config, head=dataclasses.replace(config.head, stem_channels=8, dense_aux=True))
+    head = dataclasses.replace(config.head, stem_channels=8, dense_aux=True)
+    config = dataclasses.replace(config, head=head)
     model = Pano3D(config).eval()
     loaded = Pano3D.from_pretrained(model.save_pretrained(tmp_path / "model")).eval()
     with torch.no_grad():
