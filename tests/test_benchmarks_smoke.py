@@ -132,3 +132,13 @@ def test_official_compare_needs_the_official_code(tmp_path):
 def test_block_profile_tiny():
     out = _run("block_profile.py", "--frames", "1", "--dim", "64", "--heads", "2", "--calls", "1")
     assert "mkl linears" in out and "onednn linears" in out and "load" in out
+
+
+def test_block_compile_tiny_without_the_official_code(tmp_path):
+    out = _run(
+        "block_compile.py", "--official-root", str(tmp_path), "--frames", "1", "--dim", "64", "--heads", "2",
+        "--rounds", "1", "--sides", "mkl", "onednn", "-o", str(tmp_path / "b.json"),
+    )  # fmt: skip
+    record = json.loads((tmp_path / "b.json").read_text())
+    assert set(record["times_s"]) == {"mkl", "onednn"} and "load after" in out
+    assert record["rel_err"]["onednn"] < 1e-5
