@@ -34,6 +34,8 @@ if [[ -n "$OFFICIAL_ROOT" ]]; then
   $PY benchmarks/official_compare.py --official-root "$OFFICIAL_ROOT" --extra-path "${EXTRA[@]}" \
     --models must3r pi3 --repeats $REPEATS -o $R/official_compare.json
   $PY benchmarks/roofline.py --compare $R/official_compare.json --peak $R/matmul_peak.json -o $R/roofline.json
+  $PY benchmarks/block_compile.py --official-root "$OFFICIAL_ROOT" --extra-path "${EXTRA[@]}" \
+    -o $R/block_compile.json
 fi
 $PY benchmarks/online_official_timing.py -o $R/online_official_timing.json
 $PY benchmarks/streaming_memory.py --preset small --frames $STREAM_FRAMES --size 160 \
