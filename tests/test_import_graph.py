@@ -16,7 +16,8 @@ LAYERS: list[tuple[str, ...]] = [
     ("errors", "pano3d"),  # "pano3d": the root package (__version__; lazy pano3d.predict / .save)
     ("utils",),
     ("config", "classes", "text"),
-    ("geometry", "layers", "runtime"),
+    ("geometry", "layers"),
+    ("runtime",),  # precision by measurement: times the model's own layers
     ("prediction", "data"),
     ("backbones", "heads"),
     ("model", "losses", "panst3r"),

@@ -29,12 +29,13 @@ from pano3d.inference.inputs import InputFrames, collect_inputs
 from pano3d.inference.online import render_chunk, update_keyframes
 from pano3d.inference.postprocess import ModelOutputs, PostprocessConfig, build_prediction
 from pano3d.inference.resize import all_to_all_target_size, online_target_size, prepare_frames
-from pano3d.layers.onednn_linear import onednn_inference
 from pano3d.prediction import Prediction, resolve_min_confidence
+from pano3d.runtime.precision import Precision as RunPrecision
 from pano3d.runtime.precision import resolve_precision
+from pano3d.runtime.workload import model_workload
 from pano3d.text.cache import embed_texts
 
-Precision = Literal["auto", "fp32", "bf16"]
+Precision = Literal["auto", "fp32", "bf16", "int8"]
 
 
 @dataclass
@@ -45,7 +46,8 @@ class PredictOptions:
       None = the resolution the model was trained at.
     max_pixels: all-to-all pixel budget per frame (Pi3's loader uses 255,000).
     max_tokens_all_to_all: refuse all-to-all requests above this many tokens (global attention).
-    precision: "auto" = bf16 autocast where the device supports it, else fp32.
+    precision: "auto" = the fastest of fp32 / bf16 / int8 within its error bound, measured once per
+      machine and model shape (`pano3d.runtime.precision`); "int8" = dynamic int8 linears (CPU).
     classes: a class set name or file replacing the model's classes (open vocabulary), or None.
     crop: centre-crop frames (online: to R x R) instead of resizing them whole (`inference.resize`).
     """
@@ -79,6 +81,13 @@ def postprocess_for(options: PredictOptions, model) -> PostprocessConfig:
     recommended = getattr(getattr(model, "config", None), "min_confidence", None)
     threshold = resolve_min_confidence(options.postprocess.min_confidence, recommended)
     return replace(options.postprocess, min_confidence=threshold, device=options.device)
+
+
+def resolve_run_precision(
+    model, requested: str, device: torch.device, grid: tuple[int, int], batch: int
+) -> RunPrecision:
+    """`resolve_precision` for a run of `model` on frames of `grid` patches, `batch` per call."""
+    return resolve_precision(requested, device, model=model, workload=model_workload(model, grid, batch))
 
 
 def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor | None, conf: torch.Tensor | None):
@@ -154,11 +163,15 @@ class Predictor:
         if len(resized) == 1:
             notes.append("single view: the reconstruction is monocular (one pointmap, identity pose)")
         tensor = torch.from_numpy(resized).permute(0, 3, 1, 2).float().div_(255.0)[None]
-        precision = resolve_precision(self.options.precision, self.device)
+        online = self.model.config.backbone == "online"
+        patch = self.model.patch_size
+        batch = min(len(resized), self.options.render_chunk) if online else len(resized)
+        grid = (size[0] // patch, size[1] // patch)
+        precision = resolve_run_precision(self.model, self.options.precision, self.device, grid, batch)
+        notes += precision.notes
         notes.append(f"precision {precision.name} on {self.device}")
         self._autocast = precision.autocast
-        online = self.model.config.backbone == "online"
-        with onednn_inference(self.model, self.device, precision.dtype), torch.inference_mode():
+        with precision.applied(self.model), torch.inference_mode():
             outputs = self._run_online(tensor, notes) if online else self._run_all_to_all(tensor, notes)
         prediction = build_prediction(
             outputs, resized, list(names), self.class_names, self.is_thing, self.postprocess, notes

@@ -14,6 +14,7 @@ it does not import `Pano3D` (the model builds itself from `read_pano3d_folder`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -68,6 +69,20 @@ def resolve_model_path(path_or_name: str | Path) -> Path:
     )
 
 
+# Below this many parameters a model is built on the CPU with its random init (~20 ns a parameter)
+# rather than on the meta device, whose first use imports torch._dynamo (~3 s of CPU here). The
+# global RNG is restored afterwards, so loading draws no random numbers either way.
+META_BUILD_MIN_PARAMS = 100_000_000
+
+
+def build_context(state: dict[str, torch.Tensor]) -> contextlib.AbstractContextManager:
+    """Where to build a model whose weights `state` then overwrites: the meta device for large
+    models, else the CPU under `torch.random.fork_rng` (the global RNG is left as it was)."""
+    if sum(t.numel() for t in state.values()) >= META_BUILD_MIN_PARAMS:
+        return torch.device("meta")
+    return torch.random.fork_rng(devices=[])
+
+
 def read_pano3d_folder(
     path_or_name: str | Path, head: HeadConfig | None = None
 ) -> tuple[Path, Pano3DConfig, dict[str, torch.Tensor], bool]:
@@ -103,7 +118,7 @@ def read_pano3d_folder(
 
 
 def load_state_into(module: nn.Module, state: dict[str, torch.Tensor], path: Path) -> None:
-    """Strict load (assigning tensors) into a module built on the meta device; every parameter
+    """Strict load (assigning tensors) into a module built by `build_context`; every parameter
     and buffer must come from the file (none left on the meta device)."""
     load_state_strict(module, state, where=f"model folder {path}", assign=True)
     left = [name for name, t in [*module.named_parameters(), *module.named_buffers()] if t.is_meta]
