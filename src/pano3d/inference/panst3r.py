@@ -14,7 +14,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -25,8 +25,10 @@ from pano3d.errors import UserError
 from pano3d.inference.inputs import InputFrames
 from pano3d.inference.predictor import cameras_from_geometry
 from pano3d.inference.resize import online_target_size, prepare_frames
+from pano3d.layers.onednn_linear import onednn_inference
+from pano3d.panst3r.inference import PanSt3ROutput
 from pano3d.panst3r.model import PanSt3R
-from pano3d.panst3r.postprocess import panoptic_postprocess
+from pano3d.panst3r.postprocess import PanopticResult, panoptic_postprocess
 from pano3d.prediction import Prediction, Segment, resolve_min_confidence
 from pano3d.prediction.segments import segment_geometry
 from pano3d.text.cache import embed_texts
@@ -78,6 +80,40 @@ def query_data(model: PanSt3R, queries: torch.Tensor, logits: torch.Tensor) -> d
     }
 
 
+@dataclass
+class PanSt3RRun:
+    """output: `PanSt3ROutput` on the CPU; queries (Q, D) on the model's device; masks[v]
+    (Q, H_v/2, W_v/2) native-layout mask logits; panoptic: the post-processing result; geometry:
+    `postprocess_raw` of the pointmaps ("points", "local_points", "conf", (N, H, W, ...))."""
+
+    output: PanSt3ROutput
+    queries: torch.Tensor
+    masks: list[torch.Tensor]
+    panoptic: PanopticResult
+    geometry: dict
+
+
+@torch.no_grad()
+def run_panst3r(
+    model: PanSt3R,
+    images: list[torch.Tensor],
+    keyframes: int,
+    embeddings: torch.Tensor,
+    method: str,
+    seed: int = 0,
+) -> PanSt3RRun:
+    """images[i] (3, H, W) in [-1, 1], all one size -> model, post-processing `method`, pointmaps."""
+    out = model.predict(images, keyframes, class_embeddings=embeddings)
+    queries = out.out_queries
+    out.raw, out.pred_masks = [r.cpu() for r in out.raw], [m.cpu() for m in out.pred_masks]
+    out.pred_logits, out.out_queries = out.pred_logits.cpu(), out.out_queries.cpu()
+    masks = out.native_masks()
+    sizes = [tuple(im.shape[-2:]) for im in images]
+    result = panoptic_postprocess(method, out.pred_logits, masks, sizes, seed=seed)
+    geometry = postprocess_raw(torch.stack(out.raw), model.config.backbone.pointmap_activation)
+    return PanSt3RRun(out, queries, masks, result, geometry)
+
+
 @torch.no_grad()
 def predict_panst3r(model: PanSt3R, frames, options, method: str | None = None, seed: int = 0):
     """frames: `InputFrames` (or a list of (H, W, 3) uint8) -> `Prediction`. options: `PredictOptions`."""
@@ -105,16 +141,12 @@ def predict_panst3r(model: PanSt3R, frames, options, method: str | None = None, 
     tensor = torch.from_numpy(resized).permute(0, 3, 1, 2).float().div(255.0).mul(2.0).sub(1.0)
     keyframes = min(options.keyframes, len(resized))
     device = model.class_embeddings.device
-    out = model.predict(list(tensor.to(device)), keyframes, class_embeddings=embeddings.to(device))
-    queries = out.out_queries
-    out.raw, out.pred_masks = [r.cpu() for r in out.raw], [m.cpu() for m in out.pred_masks]
-    out.pred_logits, out.out_queries = out.pred_logits.cpu(), out.out_queries.cpu()
     method = method or model.config.postprocess
+    with onednn_inference(model, device, None):
+        run = run_panst3r(model, list(tensor.to(device)), keyframes, embeddings.to(device), method, seed)
+    out, result, geometry = run.output, run.panoptic, run.geometry
     notes.append(f"PanSt3R: {len(out.keyframes)} keyframes (linspace) of {len(resized)} frames, {method}")
-    masks = out.native_masks()
-    result = panoptic_postprocess(method, out.pred_logits, masks, [size] * len(masks), seed=seed)
-
-    geometry = postprocess_raw(torch.stack(out.raw), model.config.backbone.pointmap_activation)
+    masks = run.masks
     intrinsics, poses = cameras_from_geometry(geometry["local_points"], geometry["points"], geometry["conf"])
     instance = torch.stack(result.pan).to(torch.int32).numpy()
     semantic = np.full(instance.shape, -1, np.int32)
@@ -158,5 +190,5 @@ def predict_panst3r(model: PanSt3R, frames, options, method: str | None = None, 
         text_encoder=text_encoder_spec(model),
         text_template=TEMPLATES[model.config.decoder.text_encoder][0],
         depth=geometry["local_points"][..., 2].numpy(),
-        **query_data(model, queries, out.pred_logits),
+        **query_data(model, run.queries, out.pred_logits),
     )

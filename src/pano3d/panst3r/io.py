@@ -23,10 +23,15 @@ def load_panst3r(path: str | Path, device: str | torch.device = "cpu") -> PanSt3
     _, config_dict, state = load_backbone_folder(path, expected_architecture=ARCHITECTURE)
     state = {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
     config = from_dict(PanSt3RConfig, config_dict, prefix="config")
+    return build_panst3r(config, state, where=f"model folder {path}").to(device)
+
+
+def build_panst3r(config: PanSt3RConfig, state: dict[str, torch.Tensor], where: str) -> PanSt3R:
+    """A `PanSt3R` holding the tensors of `state` themselves (no copy; UserError on mismatched keys)."""
     with torch.device("meta"):
         model = PanSt3R(config)
     # the DINOv2 normalisation constants are non-persistent buffers: rebuilt, not read
     model.dino_encoder.mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
     model.dino_encoder.std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
-    load_state_strict(model, state, where=f"model folder {path}", assign=True)
-    return model.eval().to(device)
+    load_state_strict(model, state, where=where, assign=True)
+    return model.eval()

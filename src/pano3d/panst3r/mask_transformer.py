@@ -8,7 +8,8 @@ A prediction head runs before layer 0 and after every layer: LayerNorm, then
 * classes (sigmoid label mode): exp(cls_logit_scale) * cos(lang_embed(q), text embeddings);
 * masks: mask_embed(q) (3-layer ReLU MLP) dotted with each view's mask features;
 * the next layer's attention mask: mask logits bilinearly resized to the stride-16 grid, blocked
-  where sigmoid < 0.5, repeated per head; rows blocking every key are unblocked.
+  where sigmoid < 0.5, repeated per head; rows blocking every key are unblocked (computed from
+  the resized mask features, `MaskTransformer.attention_heads`).
 
 State-dict keys equal the official `MaskTransformer`'s (`self_attn_layers.{i}.self_attn.*`,
 `cross_attn_layers.{i}.multihead_attn.*`, `ffn_layers.{i}.linear{1,2}`, `decoder_norm`,
@@ -87,34 +88,40 @@ class MaskTransformer(nn.Module):
         self.cls_logit_scale = nn.Parameter(torch.ones([]))
         self.mask_embed = MaskEmbedMlp(hidden_dim, mask_dim)
 
+    def _class_logits(self, out: torch.Tensor, class_embeddings: torch.Tensor) -> torch.Tensor:
+        """normalised queries (B, Q, D) -> sigmoid class logits (B, Q, C)."""
+        lang = self.lang_embed(out)
+        lang = lang / (lang.norm(dim=-1, keepdim=True) + 1e-7)
+        return self.cls_logit_scale.exp() * lang @ class_embeddings.t()[None]
+
     def heads(
-        self,
-        queries: torch.Tensor,
-        mask_features: list[torch.Tensor],
-        class_embeddings: torch.Tensor,
-        grids: list[tuple[int, int]] | None = None,
-    ) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor | None]:
+        self, queries: torch.Tensor, mask_features: list[torch.Tensor], class_embeddings: torch.Tensor
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """Prediction heads (official `forward_prediction_heads`).
 
         queries (Q, B, D); mask_features[v] (B, C_mask, h_v, w_v) per view; class_embeddings
-        (C, lang_dim) L2-normalised; grids: per view the stride-16 grid for the attention mask.
-        -> class logits (B, Q, C), mask logits per view (B, Q, h_v, w_v), attention mask
-        (B*heads, Q, sum h*w) bool (True = blocked) or None.
+        (C, lang_dim) L2-normalised -> class logits (B, Q, C), mask logits per view (B, Q, h_v, w_v).
         """
         out = self.decoder_norm(queries).transpose(0, 1)
-        lang = self.lang_embed(out)
-        lang = lang / (lang.norm(dim=-1, keepdim=True) + 1e-7)
-        logits = self.cls_logit_scale.exp() * lang @ class_embeddings.t()[None]
         embed = self.mask_embed(out)
         masks = [torch.einsum("bqc,bchw->bqhw", embed, f) for f in mask_features]
-        if grids is None:
-            return logits, masks, None
-        resized = [
-            F.interpolate(m, size=g, mode="bilinear", align_corners=False).flatten(2)
-            for m, g in zip(masks, grids)
-        ]
-        blocked = torch.cat(resized, dim=2).sigmoid()[:, None].repeat(1, self.num_heads, 1, 1)
-        return logits, masks, (blocked.flatten(0, 1) < 0.5)
+        return self._class_logits(out, class_embeddings), masks
+
+    def attention_heads(
+        self, queries: torch.Tensor, grid_features: list[torch.Tensor], class_embeddings: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The heads before a layer: class logits (B, Q, C) and that layer's attention mask
+        (B*heads, Q, sum h*w) bool (True = blocked), from the mask features already resized to the
+        stride-16 grids (grid_features[v] (B, C_mask, h_v, w_v)).
+
+        Official: mask logits at stride 2, then resized to the grid. Bilinear resizing is linear and
+        acts per channel, so resize(embed . f) = embed . resize(f) (up to float rounding), at 1/64
+        of the cost; the stride-2 masks of these heads are not outputs."""
+        out = self.decoder_norm(queries).transpose(0, 1)
+        embed = self.mask_embed(out)
+        small = torch.cat([torch.einsum("bqc,bchw->bqhw", embed, f).flatten(2) for f in grid_features], 2)
+        blocked = small.sigmoid()[:, None].repeat(1, self.num_heads, 1, 1)
+        return self._class_logits(out, class_embeddings), blocked.flatten(0, 1) < 0.5
 
     def forward(
         self,
@@ -127,7 +134,8 @@ class MaskTransformer(nn.Module):
         embedding; mask_features[v] (B, C_mask, h2_v, w2_v).
 
         -> {"pred_logits" (B, Q, C), "pred_masks" [v] (B, Q, h2_v, w2_v), "out_queries" (Q, B, D),
-            "aux_outputs": [{"pred_logits", "pred_masks"}] per earlier head}.
+            "aux_outputs": [{"pred_logits"}] per earlier head (their stride-2 masks are not
+            computed: `attention_heads`)}.
         """
         grids = [tuple(m.shape[-2:]) for m in memory]
         src = torch.cat([m.flatten(2).permute(2, 0, 1) for m in memory]) + self.level_embed.weight[0]
@@ -135,13 +143,20 @@ class MaskTransformer(nn.Module):
         B = src.shape[1]
         query_pos = self.query_embed.weight[:, None].repeat(1, B, 1)
         x = self.query_feat.weight[:, None].repeat(1, B, 1)
-        logits, masks, attn_mask = self.heads(x, mask_features, class_embeddings, grids)
+        small = [
+            F.interpolate(f, size=g, mode="bilinear", align_corners=False)
+            for f, g in zip(mask_features, grids)
+        ]
+        logits, attn_mask = self.attention_heads(x, small, class_embeddings)
         aux = []
-        for cross, self_attn, ffn in zip(self.cross_attn_layers, self.self_attn_layers, self.ffn_layers):
+        layers = list(zip(self.cross_attn_layers, self.self_attn_layers, self.ffn_layers))
+        for i, (cross, self_attn, ffn) in enumerate(layers):
             attn_mask[attn_mask.all(-1)] = False
             x = cross(x, src, query_pos, pos, attn_mask)
             x = self_attn(x, x, query_pos, query_pos)
             x = ffn(x)
-            aux.append({"pred_logits": logits, "pred_masks": masks})
-            logits, masks, attn_mask = self.heads(x, mask_features, class_embeddings, grids)
+            aux.append({"pred_logits": logits})
+            if i + 1 < len(layers):
+                logits, attn_mask = self.attention_heads(x, small, class_embeddings)
+        logits, masks = self.heads(x, mask_features, class_embeddings)
         return {"pred_logits": logits, "pred_masks": masks, "out_queries": x, "aux_outputs": aux}
