@@ -178,41 +178,12 @@ def ours_call(model, images, keyframes: int, method: str) -> dict:
     return {"tensors": out, "pan": run.panoptic.pan, "segments": segments}
 
 
-def compare(official, version: str, args) -> dict:
-    from pano3d.layers.onednn_linear import use_onednn_linears
-
-    model, build_ours, names = build_pair(official, version, args.classes)
-    ours = build_ours()
-    method = POSTPROCESS[version]
-    torch.manual_seed(1)
-    images = [torch.rand(3, args.height, args.width) * 2 - 1 for _ in range(args.frames)]
-    sides = {"official_fp32": lambda: official_call(official, model, images, names, args.keyframes, method)}
-    onednn = use_onednn_linears(ours)
-    sides["ours_fp32"] = lambda: ours_call(ours, images, args.keyframes, method)
-    if onednn and not args.no_plain_side:
-        plain = build_ours()
-        sides["ours_fp32_plain"] = lambda: ours_call(plain, images, args.keyframes, method)
-    times: dict[str, list] = {k: [] for k in sides}
-    outputs: dict[str, dict] = {}
-    load_before = os.getloadavg()
-    with torch.inference_mode():
-        for _ in range(args.repeats):
-            for side, fn in sides.items():
-                out, wall, cpu = _timed(fn)
-                outputs[side] = out
-                times[side].append((wall, cpu))
-                line = f"  {version} {side:<16} wall {wall:7.2f} s  cpu {cpu:7.2f} s"
-                print(f"{line}  load {os.getloadavg()[0]:.2f}", flush=True)
+def _summary(head: dict, times: dict, outputs: dict) -> dict:
+    """Timings and output comparison of the repeats run so far."""
     ref = outputs["official_fp32"]
-    result = {
-        "version": version, "frames": args.frames, "keyframes": args.keyframes,
-        "size": [args.height, args.width], "classes": args.classes, "postprocess": method,
-        "params": sum(p.numel() for p in model.parameters()), "onednn_linears": onednn,
-        "repeats": args.repeats, "load_average_before": load_before, "load_average_after": os.getloadavg(),
-        "sides": {},
-    }  # fmt: skip
-    for side in sides:
-        got = outputs[side]
+    result = {**head, "repeats_done": len(times["official_fp32"]), "load_average_after": os.getloadavg()}
+    result["sides"] = {}
+    for side, got in outputs.items():
         walls, cpus = [w for w, _ in times[side]], [c for _, c in times[side]]
         result["sides"][side] = {
             "wall_s": walls, "cpu_s": cpus, "min_wall_s": min(walls), "min_cpu_s": min(cpus),
@@ -228,6 +199,44 @@ def compare(official, version: str, args) -> dict:
     for row in result["sides"].values():
         row["speedup_wall"] = base["min_wall_s"] / row["min_wall_s"]
         row["speedup_cpu"] = base["min_cpu_s"] / row["min_cpu_s"]
+    return result
+
+
+def compare(official, version: str, args, save) -> dict:
+    """Interleaved runs of every side; `save(result)` after each repeat (an interrupted run keeps
+    what it measured)."""
+    from pano3d.layers.onednn_linear import use_onednn_linears
+
+    model, build_ours, names = build_pair(official, version, args.classes)
+    ours = build_ours()
+    method = POSTPROCESS[version]
+    torch.manual_seed(1)
+    images = [torch.rand(3, args.height, args.width) * 2 - 1 for _ in range(args.frames)]
+    sides = {"official_fp32": lambda: official_call(official, model, images, names, args.keyframes, method)}
+    onednn = use_onednn_linears(ours)
+    sides["ours_fp32"] = lambda: ours_call(ours, images, args.keyframes, method)
+    if onednn and not args.no_plain_side:
+        plain = build_ours()
+        sides["ours_fp32_plain"] = lambda: ours_call(plain, images, args.keyframes, method)
+    head = {
+        "version": version, "frames": args.frames, "keyframes": args.keyframes,
+        "size": [args.height, args.width], "classes": args.classes, "postprocess": method,
+        "params": sum(p.numel() for p in model.parameters()), "onednn_linears": onednn,
+        "repeats": args.repeats, "load_average_before": os.getloadavg(),
+    }  # fmt: skip
+    times: dict[str, list] = {k: [] for k in sides}
+    outputs: dict[str, dict] = {}
+    result: dict = {}
+    with torch.inference_mode():
+        for _ in range(args.repeats):
+            for side, fn in sides.items():
+                out, wall, cpu = _timed(fn)
+                outputs[side] = out
+                times[side].append((wall, cpu))
+                line = f"  {version} {side:<16} wall {wall:7.2f} s  cpu {cpu:7.2f} s"
+                print(f"{line}  load {os.getloadavg()[0]:.2f}", flush=True)
+            result = _summary(head, times, outputs)
+            save(result)
     return result
 
 
@@ -247,12 +256,33 @@ def main() -> None:
     parser.add_argument("--no-plain-side", action="store_true", help="skip ours with plain nn.Linear")
     parser.add_argument("-o", "--output", default="benchmarks/results/panst3r_official_compare.json")
     args = parser.parse_args()
+    if not (args.panst3r_root / "src" / "panst3r").is_dir():
+        parser.error(f"no naver/panst3r checkout at {args.panst3r_root} (--panst3r-root)")
+    if not (args.official_root / "must3r" / "must3r").is_dir():
+        parser.error(f"no naver/must3r checkout at {args.official_root / 'must3r'} (--official-root)")
     if args.threads:
         torch.set_num_threads(args.threads)
     official = _import_official(args.panst3r_root, args.official_root / "must3r", args.extra_path)
+    import transformers
+
     from pano3d.utils.machine import machine_info
 
-    results = [compare(official, version, args) for version in args.versions]
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    results: list[dict] = []
+
+    def save(partial: dict) -> None:
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        info = {"machine": machine_info(), "transformers": transformers.__version__,
+                "threads": torch.get_num_threads(), "peak_rss_mb": peak}  # fmt: skip
+        tmp = out.with_suffix(".tmp")
+        tmp.write_text(
+            json.dumps({**info, "argv": sys.argv[1:], "results": [*results, partial]}, indent=2) + "\n"
+        )
+        tmp.replace(out)
+
+    for version in args.versions:
+        results.append(compare(official, version, args, save))
     header = f"{'side':<17}{'min wall s':>11}{'min cpu s':>10}{'x wall':>8}{'x cpu':>7}"
     print(f"\n{'':<4}{header}  equal maps/segments")
     for r in results:
@@ -264,18 +294,6 @@ def main() -> None:
                 f"{row['segments_equal']} ({row['segments']} segments), max rel err {worst:.1e}"
             )
         print(f"    load average before {r['load_average_before']} after {r['load_average_after']}")
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    import transformers
-
-    info = {
-        "machine": machine_info(),
-        "transformers": transformers.__version__,
-        "threads": torch.get_num_threads(),
-        "peak_rss_mb": peak,
-    }
-    out.write_text(json.dumps({**info, "argv": sys.argv[1:], "results": results}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -127,3 +127,13 @@ def test_official_compare_needs_the_official_code(tmp_path):
         capture_output=True, text=True, timeout=120, env=env, cwd=ROOT,
     )  # fmt: skip
     assert proc.returncode != 0 and "pi3" in proc.stderr
+
+
+def test_panst3r_official_compare_needs_the_official_code(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "panst3r_official_compare.py"), "--panst3r-root",
+         str(tmp_path), "-o", str(tmp_path / "c.json")],
+        capture_output=True, text=True, timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"}, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "naver/panst3r" in proc.stderr
+    assert not (tmp_path / "c.json").exists()

@@ -97,19 +97,24 @@ def panoptic_standard(
         if cur_masks.shape[0] == 0:
             break
         winner = cur_prob.argmax(0)
-        selected = []
-        for k in range(cur_classes.shape[0]):
-            original_area = int((cur_masks[k] >= 0.5).sum())
-            mask = (winner == k) & (cur_masks[k] >= mask_threshold)
-            area = int(mask.sum())
-            if area == 0 or original_area == 0 or area / original_area < overlap_threshold:
-                continue
-            selected.append(k)
-            pan[mask] = len(segments) + 1
-            conf[mask] = cur_masks[k][mask]
-            segments.append(
-                {"id": len(segments) + 1, "query_id": int(cur_indices[k]), "category_id": int(cur_classes[k])}
-            )
+        # official: a Python loop over the queries, one full-size pass each; every pixel has one
+        # winner, so the per-query areas are one bincount and the painting one gather (same result)
+        won = cur_masks.gather(0, winner[None])[0]
+        painted = won >= mask_threshold
+        area = torch.bincount(winner[painted], minlength=len(cur_masks))
+        original = (cur_masks >= 0.5).flatten(1).sum(1)
+        ratio = area.double() / original.clamp_min(1).double()  # float64, as the official Python division
+        chosen = (area > 0) & (original > 0) & ~(ratio < overlap_threshold)
+        selected = chosen.nonzero()[:, 0].tolist()
+        ids = torch.zeros(len(cur_masks), dtype=torch.int32)
+        ids[selected] = torch.arange(1, len(selected) + 1, dtype=torch.int32)
+        painted &= ids[winner] > 0
+        pan = torch.where(painted, ids[winner], pan)
+        conf = torch.where(painted, won, conf)
+        segments = [
+            {"id": i + 1, "query_id": int(cur_indices[k]), "category_id": int(cur_classes[k])}
+            for i, k in enumerate(selected)
+        ]
         index = torch.tensor(selected, dtype=torch.int64)
         cur_prob, cur_classes = cur_prob[index], cur_classes[index]
         cur_indices, cur_masks = cur_indices[index], cur_masks[index]
