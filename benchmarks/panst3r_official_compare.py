@@ -38,7 +38,7 @@ segment lists after post-processing compared for equality.
 
     python benchmarks/panst3r_official_compare.py --panst3r-root /tmp/official/naver+panst3r \
         --official-root /tmp/official --extra-path /tmp/offdeps --versions v1 v2 --threads 1 \
-        -o benchmarks/results/panst3r_official_compare_avx2.json
+        --no-plain-side    # -o default: benchmarks/results/panst3r_official_compare_<cpu kind>.json
 """
 
 from __future__ import annotations
@@ -84,6 +84,18 @@ class _Normalize(torch.nn.Module):
         mean = torch.as_tensor(self.mean, dtype=x.dtype).view(-1, 1, 1)
         std = torch.as_tensor(self.std, dtype=x.dtype).view(-1, 1, 1)
         return x.clone().sub_(mean).div_(std)
+
+
+def cpu_kind() -> str:
+    """The widest matrix / vector extension in /proc/cpuinfo: "amx", "avx512", "avx2", else "cpu"."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return "cpu"
+    for kind in ("amx", "avx512", "avx2"):
+        if any(f.startswith(kind) for f in flags):
+            return kind
+    return "cpu"
 
 
 def _import_official(panst3r_root: Path, must3r_root: Path, extra: list[str]):
@@ -254,7 +266,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--no-plain-side", action="store_true", help="skip ours with plain nn.Linear")
-    parser.add_argument("-o", "--output", default="benchmarks/results/panst3r_official_compare.json")
+    parser.add_argument(
+        "-o", "--output", default=None, help="default benchmarks/results/panst3r_official_compare_<kind>.json"
+    )
     args = parser.parse_args()
     if not (args.panst3r_root / "src" / "panst3r").is_dir():
         parser.error(f"no naver/panst3r checkout at {args.panst3r_root} (--panst3r-root)")
@@ -267,7 +281,7 @@ def main() -> None:
 
     from pano3d.utils.machine import machine_info
 
-    out = Path(args.output)
+    out = Path(args.output or f"benchmarks/results/panst3r_official_compare_{cpu_kind()}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     results: list[dict] = []
 

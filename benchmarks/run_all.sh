@@ -4,7 +4,8 @@
 #   benchmarks/run_all.sh [--quick] [--official-root /tmp/official] [--extra-path DIR ...]
 # --quick: small frame counts (minutes); default: the full sweeps of docs/performance.md (hours).
 # The official comparison runs only when --official-root holds checkouts of naver/must3r (with
-# dust3r + croco) and yyfz/Pi3; see benchmarks/official_compare.py. The GPU benchmark runs only
+# dust3r + croco) and yyfz/Pi3; see benchmarks/official_compare.py (and naver/panst3r in
+# <root>/panst3r: benchmarks/panst3r_official_compare.py). The GPU benchmark runs only
 # when CUDA is available.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,6 +35,10 @@ if [[ -n "$OFFICIAL_ROOT" ]]; then
   $PY benchmarks/official_compare.py --official-root "$OFFICIAL_ROOT" --extra-path "${EXTRA[@]}" \
     --models must3r pi3 --repeats $REPEATS -o $R/official_compare.json
   $PY benchmarks/roofline.py --compare $R/official_compare.json --peak $R/matmul_peak.json -o $R/roofline.json
+  if [[ -d "$OFFICIAL_ROOT/panst3r/src" ]]; then  # naver/panst3r; -o: panst3r_official_compare_<cpu kind>.json
+    $PY benchmarks/panst3r_official_compare.py --panst3r-root "$OFFICIAL_ROOT/panst3r" \
+      --official-root "$OFFICIAL_ROOT" --extra-path "${EXTRA[@]}" --threads 1 --repeats $REPEATS
+  fi
 fi
 $PY benchmarks/online_official_timing.py -o $R/online_official_timing.json
 $PY benchmarks/streaming_memory.py --preset small --frames $STREAM_FRAMES --size 160 \
