@@ -190,6 +190,20 @@ def ours_call(model, images, keyframes: int, method: str) -> dict:
     return {"tensors": out, "pan": run.panoptic.pan, "segments": segments}
 
 
+def _top_ops(prof, side: str, rows: int = 15) -> list[dict]:
+    """The ops of a torch.profiler run with the most self CPU time (printed and returned)."""
+    events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total = sum(e.self_cpu_time_total for e in events) or 1
+    top = [{"op": e.key, "self_cpu_s": e.self_cpu_time_total / 1e6, "share": e.self_cpu_time_total / total,
+            "calls": e.count} for e in events[:rows]]  # fmt: skip
+    print(f"  {side}: top ops by self CPU time")
+    for row in top:
+        print(
+            f"    {row['op']:<44}{row['self_cpu_s']:9.2f} s {100 * row['share']:5.1f} %  {row['calls']} calls"
+        )
+    return top
+
+
 def _summary(head: dict, times: dict, outputs: dict) -> dict:
     """Timings and output comparison of the repeats run so far."""
     ref = outputs["official_fp32"]
@@ -242,7 +256,12 @@ def compare(official, version: str, args, save) -> dict:
     with torch.inference_mode():
         for _ in range(args.repeats):
             for side, fn in sides.items():
-                out, wall, cpu = _timed(fn)
+                if args.profile:
+                    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+                        out, wall, cpu = _timed(fn)
+                    head.setdefault("profile_top_ops", {})[side] = _top_ops(prof, side)
+                else:
+                    out, wall, cpu = _timed(fn)
                 outputs[side] = out
                 times[side].append((wall, cpu))
                 line = f"  {version} {side:<16} wall {wall:7.2f} s  cpu {cpu:7.2f} s"
@@ -266,6 +285,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--no-plain-side", action="store_true", help="skip ours with plain nn.Linear")
+    parser.add_argument("--profile", action="store_true", help="torch.profiler top ops of every run (slower)")
     parser.add_argument(
         "-o", "--output", default=None, help="default benchmarks/results/panst3r_official_compare_<kind>.json"
     )
