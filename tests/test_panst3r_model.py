@@ -39,6 +39,17 @@ def test_outputs_match_official(name):
 
 
 @pytest.mark.parametrize("name", SCENES)
+def test_untraced_run_equals_the_traced_one(name):
+    """Without a trace, the views that only get the prediction heads skip their mask-transformer
+    memory (`with_memory=False`): same outputs, bit for bit."""
+    traced, _ = _run(name)
+    plain = fixture_model().predict(scene_images(name), num_keyframes=4)
+    assert torch.equal(plain.pred_logits, traced.pred_logits)
+    for a, b, c, d in zip(plain.pred_masks, traced.pred_masks, plain.raw, traced.raw):
+        assert torch.equal(a, b) and torch.equal(c, d)
+
+
+@pytest.mark.parametrize("name", SCENES)
 def test_intermediates_match_official(name):
     _, trace = _run(name)
     ref = scene(name)["trace"]

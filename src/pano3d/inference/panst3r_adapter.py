@@ -113,7 +113,7 @@ class PanSt3RAdapter(nn.Module):
         heads = model.panoptic_decoder.mask_transformer.heads
         raws, masks = [], []
         for view, enc in zip(views, encoded):
-            raw, (_, _, mask_features, transposed) = render_view(model, memory, view, enc)
+            raw, (_, _, mask_features, transposed) = render_view(model, memory, view, enc, with_memory=False)
             mask = heads(queries, [mask_features], model.class_embeddings)[1][0][0]
             raws.append(raw)
             masks.append(mask.transpose(-1, -2) if transposed else mask)

@@ -68,11 +68,17 @@ class PanopticDecoder(nn.Module):
         )
 
     def view_features(
-        self, tokens: torch.Tensor, pos: torch.Tensor, image: torch.Tensor, grid: tuple[int, int]
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+        self,
+        tokens: torch.Tensor,
+        pos: torch.Tensor,
+        image: torch.Tensor,
+        grid: tuple[int, int],
+        with_memory: bool = True,
+    ) -> tuple[torch.Tensor | None, torch.Tensor]:
         """One view group: concatenated tokens (B, h*w, C_in), pos (B, h*w, 2), image (B, 3, H, W)
         in [-1, 1] -> (stride-16 memory (B, hidden, h, w), mask features (B, mask_dim, H/2, W/2)),
-        both in the native layout."""
+        both in the native layout. with_memory False: the memory is not computed (None; views that
+        only get the prediction heads do not use it; official: computed and dropped)."""
         if self.input_mixer is not None:
             tokens = self.input_mixer(tokens, pos)
-        return self.upscaler(tokens, image, grid)
+        return self.upscaler(tokens, image, grid, with_memory)

@@ -69,8 +69,11 @@ def stack_order(sizes, views: Sequence[int]) -> list[int]:
     return [views[g[0]] for g in group_by_size([sizes[i] for i in views], 1)]
 
 
-def render_view(model, memory: Memory, image: torch.Tensor, encoded_view, trace=None, key: str = ""):
-    """One view rendered against `memory` -> (raw (H, W, 7), `PanSt3R.view_features` tuple)."""
+def render_view(
+    model, memory: Memory, image: torch.Tensor, encoded_view, trace=None, key: str = "", with_memory=True
+):
+    """One view rendered against `memory` -> (raw (H, W, 7), `PanSt3R.view_features` tuple;
+    `with_memory` False: its mask-transformer memory is not computed)."""
     tokens, pos = encoded_view
     group = DecoderGroup(tokens[None, None], pos[None, None], tuple(image.shape[-2:]))
     out = model.backbone.decode_groups([group], memory, render=True)
@@ -78,7 +81,7 @@ def render_view(model, memory: Memory, image: torch.Tensor, encoded_view, trace=
     if trace is not None:
         trace[f"enc/{key}"] = tokens
         trace[f"dec/{key}"] = dec
-    return out.raw[0][0, 0], model.view_features(tokens, pos, dec, image, trace, key)
+    return out.raw[0][0, 0], model.view_features(tokens, pos, dec, image, trace, key, with_memory)
 
 
 @torch.no_grad()
@@ -113,7 +116,7 @@ def predict_multi_view(
     heads = model.panoptic_decoder.mask_transformer.heads
     for view in others:
         raw[view], (_, _, mask_features, transposed[view]) = render_view(
-            model, memory, images[view], encoded[view], trace, str(view)
+            model, memory, images[view], encoded[view], trace, str(view), with_memory=False
         )
         masks[view] = heads(queries, [mask_features], class_embeddings)[1][0][0]
     if trace is not None:

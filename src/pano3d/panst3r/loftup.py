@@ -130,10 +130,10 @@ class LoftUpUpscaler(nn.Module):
         self.ca_transformer_norm = nn.LayerNorm(dim)
 
     def forward(
-        self, tokens: torch.Tensor, image: torch.Tensor, grid: tuple[int, int]
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+        self, tokens: torch.Tensor, image: torch.Tensor, grid: tuple[int, int], with_memory: bool = True
+    ) -> tuple[torch.Tensor | None, torch.Tensor]:
         """tokens (B, h*w, C_in) on the native (h, w) grid, image (B, 3, H, W) in [-1, 1]
-        -> (memory feature (B, C_in, h, w), mask features (B, dim, H/s, W/s))."""
+        -> (memory feature (B, C_in, h, w), None unless `with_memory`; mask features (B, dim, H/s, W/s))."""
         lr = _grid(tokens, *grid)
         portrait = image.shape[-2] > image.shape[-1]
         guide = image.transpose(2, 3) if portrait else image
@@ -147,4 +147,5 @@ class LoftUpUpscaler(nn.Module):
         for block in self.ca_transformer_blocks:
             x = block(x, y)
         x = self.ca_transformer_norm(x).transpose(1, 2).reshape(B, C, h, w)
-        return self.patch_embed(lr), x.transpose(2, 3) if portrait else x
+        memory = self.patch_embed(lr) if with_memory else None
+        return memory, x.transpose(2, 3) if portrait else x

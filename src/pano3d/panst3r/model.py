@@ -53,23 +53,27 @@ class PanSt3R(nn.Module):
         image: torch.Tensor,
         trace: dict | None = None,
         key: str = "",
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, bool]:
+        with_memory: bool = True,
+    ) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor, bool]:
         """One view: enc_tokens (T, D_enc), pos (T, 2), dec_tokens (T, D_dec) (last decoder layer
         after norm_dec), image (3, H, W) in [-1, 1] ->
         (memory (1, hidden, a, b), its position embedding (a*b, hidden), mask features
-        (1, mask_dim, c, d), whether the mask features are transposed (official portrait v1))."""
+        (1, mask_dim, c, d), whether the mask features are transposed (official portrait v1)).
+        with_memory False (and no trace): memory None, for views that only get the prediction heads."""
         H, W = image.shape[-2:]
         p = self.config.backbone.patch_size
         h, w = H // p, W // p
         official = self.official_portrait
         dino = self.dino_encoder(image[None], native_order=not official)
         tokens = torch.cat((enc_tokens[None], dec_tokens[None], dino), dim=-1)
-        memory, mask_features = self.panoptic_decoder.view_features(tokens, pos[None], image[None], (h, w))
+        memory, mask_features = self.panoptic_decoder.view_features(
+            tokens, pos[None], image[None], (h, w), with_memory or trace is not None
+        )
         # official: the position embedding of the native grid is used whatever the layout of the tokens
         memory_pos = sine_position_embedding(h, w, self.config.decoder.hidden_dim // 2, device=image.device)
         transposed = False
         if official and H > W:
-            memory = memory.transpose(-1, -2)
+            memory = None if memory is None else memory.transpose(-1, -2)
             if self.config.decoder.upscaler.kind == "pixel_shuffle":
                 mask_features = mask_features.transpose(-1, -2)
                 transposed = True

@@ -36,11 +36,16 @@ class PixelShuffleUpscaler(nn.Module):
         self.proj_16 = mlp(input_dim, fp_dim[0])
 
     def forward(
-        self, tokens: torch.Tensor, image: torch.Tensor | None, grid: tuple[int, int]
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """tokens (B, h*w, C_in) on the (h, w) grid (image unused) -> (f16, mask features)."""
+        self,
+        tokens: torch.Tensor,
+        image: torch.Tensor | None,
+        grid: tuple[int, int],
+        with_memory: bool = True,
+    ) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """tokens (B, h*w, C_in) on the (h, w) grid (image unused) -> (f16, None unless
+        `with_memory`; mask features)."""
         h, w = grid
         f8 = F.pixel_shuffle(_grid(self.proj_8(tokens), h, w), 2)
         f4 = F.pixel_shuffle(_grid(self.proj_4(f8.flatten(2).transpose(1, 2)), 2 * h, 2 * w), 2)
         f2 = F.pixel_shuffle(_grid(self.proj_2(f4.flatten(2).transpose(1, 2)), 4 * h, 4 * w), 2)
-        return _grid(self.proj_16(tokens), h, w), f2
+        return (_grid(self.proj_16(tokens), h, w) if with_memory else None), f2
