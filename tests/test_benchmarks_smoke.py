@@ -142,3 +142,13 @@ def test_block_compile_tiny_without_the_official_code(tmp_path):
     record = json.loads((tmp_path / "b.json").read_text())
     assert set(record["times_s"]) == {"mkl", "onednn"} and "load after" in out
     assert record["rel_err"]["onednn"] < 1e-5
+
+
+def test_panst3r_official_compare_needs_the_official_code(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "panst3r_official_compare.py"), "--panst3r-root",
+         str(tmp_path), "-o", str(tmp_path / "c.json")],
+        capture_output=True, text=True, timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"}, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "naver/panst3r" in proc.stderr
+    assert not (tmp_path / "c.json").exists()
