@@ -14,8 +14,8 @@ from PIL import Image
 
 from pano3d.errors import UserError
 from pano3d.heads.config import HeadConfig
-from pano3d.heads.segmentation_head import Pano3DHead
 from pano3d.heads.image_features import ImageFeatureBranch
+from pano3d.heads.segmentation_head import Pano3DHead
 from pano3d.layers import efficientnet_lite
 from pano3d.layers.efficientnet_lite import EfficientNetLite0
 from pano3d.model import Pano3D, pano3d_preset
