@@ -13,7 +13,8 @@ Probe: 1x1 conv 128 -> GELU -> 3x3 conv 128 -> GELU -> 1x1 conv to the classes, 
 bilinearly to the frame, cross-entropy; AdamW 1e-3, batch 16 frames, `--steps` steps, seed 0, on
 4 frames of each of the first `--train-scenes` scenes of the pool. Scores: 2D mIoU over the classes
 present and pixel accuracy, on 40 training scenes and on every frame of the held-out scenes.
-Prints one JSON line.
+`--target depth` trains the same probe to a log depth instead (scale-invariant loss, Eigen et al.
+2014) and scores the per-view median-scaled AbsRel. Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -36,9 +37,10 @@ from pano3d.model import Pano3D
 
 
 def read_frames(
-    root: Path, scenes: int | None, per_scene: int | None
+    root: Path, scenes: int | None, per_scene: int | None, target: str = "classes"
 ) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """[(images (n, 3, H, W), semantic (n, H, W))] per scene; `per_scene` evenly spaced frames."""
+    """[(images (n, 3, H, W), semantic (n, H, W) or depth (n, H, W))] per scene; `per_scene`
+    evenly spaced frames."""
     out = []
     for folder in list_scene_folders(root)[:scenes]:
         scene = SceneFolder(folder)
@@ -46,7 +48,8 @@ def read_frames(
         if per_scene:
             ids = ids[:: max(1, len(ids) // per_scene)][:per_scene]
         sample = scene.read(ids)
-        out.append((sample["images"].float(), sample["semantic"].long()))
+        label = sample["semantic"].long() if target == "classes" else sample["depth"].float()
+        out.append((sample["images"].float(), label))
     return out
 
 
@@ -91,6 +94,27 @@ def miou(head: nn.Module, data, num_classes: int) -> tuple[float, float]:
     return float(iou[present].mean()), float(np.diag(confusion).sum() / confusion.sum())
 
 
+def silog_loss(log_depth: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """Scale-invariant log-depth loss over the valid (depth > 0) pixels."""
+    valid = depth > 0
+    diff = log_depth[valid] - depth[valid].log()
+    return (diff.square().mean() - 0.85 * diff.mean().square()).clamp_min(0).sqrt()
+
+
+def depth_abs_rel(head: nn.Module, data) -> float:
+    """Mean over views of AbsRel after per-view median scaling."""
+    errors = []
+    with torch.no_grad():
+        for x, y in data:
+            pred = F.interpolate(head(x), size=y.shape[-2:], mode="bilinear", align_corners=False)[:, 0].exp()
+            for p, g in zip(pred, y):
+                valid = g > 0
+                p, g = p[valid], g[valid]
+                p = p * g.median() / p.median()
+                errors.append(float(((p - g).abs() / g).mean()))
+    return float(np.mean(errors))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -102,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train-scenes", type=int, default=300)
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--num-classes", type=int, default=18)
+    parser.add_argument("--target", choices=["classes", "depth"], default="classes")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -111,13 +136,13 @@ def main(argv: list[str] | None = None) -> int:
     else:
         features = cnn_features(args.features == "imagenet")
     with torch.no_grad():
-        train = [(features(x), y) for x, y in read_frames(args.train, args.train_scenes, 4)]
-        heldout = [(features(x), y) for x, y in read_frames(args.heldout, None, None)]
+        train = [(features(x), y) for x, y in read_frames(args.train, args.train_scenes, 4, args.target)]
+        heldout = [(features(x), y) for x, y in read_frames(args.heldout, None, None, args.target)]
     dims = train[0][0].shape[1]
     inputs, labels = torch.cat([f for f, _ in train]), torch.cat([y for _, y in train])
     head = nn.Sequential(
         nn.Conv2d(dims, 128, 1), nn.GELU(), nn.Conv2d(128, 128, 3, padding=1), nn.GELU(),
-        nn.Conv2d(128, args.num_classes, 1),
+        nn.Conv2d(128, args.num_classes if args.target == "classes" else 1, 1),
     )  # fmt: skip
     optimizer = torch.optim.AdamW(head.parameters(), 1e-3, weight_decay=0.01)
     generator = torch.Generator().manual_seed(0)
@@ -125,7 +150,10 @@ def main(argv: list[str] | None = None) -> int:
         pick = torch.randint(len(inputs), (16,), generator=generator)
         x, y = inputs[pick], labels[pick]
         logits = F.interpolate(head(x), size=y.shape[-2:], mode="bilinear", align_corners=False)
-        loss = F.cross_entropy(logits, y, ignore_index=-1)
+        if args.target == "classes":
+            loss = F.cross_entropy(logits, y, ignore_index=-1)
+        else:
+            loss = silog_loss(logits[:, 0], y)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -135,10 +163,15 @@ def main(argv: list[str] | None = None) -> int:
         "channels": int(dims),
         "train_scenes": args.train_scenes,
         "steps": args.steps,
-        "train_miou_pixel_accuracy": miou(head, train[:40], args.num_classes),
-        "heldout_miou_pixel_accuracy": miou(head, heldout, args.num_classes),
+        "target": args.target,
         "seconds": round(time.time() - start),
     }
+    if args.target == "classes":
+        result["train_miou_pixel_accuracy"] = miou(head, train[:40], args.num_classes)
+        result["heldout_miou_pixel_accuracy"] = miou(head, heldout, args.num_classes)
+    else:
+        result["train_depth_abs_rel"] = depth_abs_rel(head, train[:40])
+        result["heldout_depth_abs_rel"] = depth_abs_rel(head, heldout)
     print(json.dumps(result))
     return 0
 
