@@ -15,10 +15,10 @@ Calls (the official CPU timing anchors of tests/fixtures/{must3r,pi3}/official_c
           raw = dec(all 10, mem, render=True). Ours: the same through `OnlineBackbone.decode`.
   pi3:    out = Pi3()(4 frames 224x224 in [0,1]). Ours: `AllToAllBackbone(images)`.
 
-Ours runs with its linears on oneDNN, dense weights (`pano3d.layers.onednn_linear`, as
-`pano3d predict` runs a single chunk on CPU); the `ours_fp32_plain` side (off with
-`--no-plain-side`) is a second copy with plain `nn.Linear` (MKL sgemm), to show what that adds.
-Runs are interleaved (official, ours fp32, ours fp32 plain, ours bf16, official, ...) so that a
+Ours runs once per float32 linear kernel of `--kernels` (`pano3d.runtime.linear_modes`: `mkl` =
+plain `nn.Linear`, `onednn` = oneDNN dense weights, `numpy` = numpy's BLAS), sides
+`ours_fp32_<kernel>`; `pano3d predict` runs whichever its precision probe measures fastest.
+Runs are interleaved (official, ours fp32 per kernel, ours bf16, official, ...) so that a
 background load hits every side alike; each side reports min over `--repeats` of wall and CPU
 (process) time, and the load average is recorded before and after. The official code refuses
 bf16 without CUDA, so the bf16 ratio is against the official float32 run. Outputs: per output
@@ -32,6 +32,7 @@ tensor, max |ours - official| / max|official| (`rel_err`) and ||ours - official|
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -153,26 +154,36 @@ def setup_pi3(frames: int, size: int):
     return official, build_ours, call_ours, sum(p.numel() for p in official_model.parameters())
 
 
-def compare(name: str, frames: int, size: int, repeats: int, bf16: bool, plain_side: bool) -> dict:
-    from pano3d.layers.onednn_linear import use_onednn_linears
+def available_kernels(requested: list[str]) -> list[str]:
+    """The float32 linear kernels of `requested` that run on this machine (mkl always does)."""
+    from pano3d.runtime.linear_modes import float32_kernels
+
+    here = float32_kernels()
+    skipped = [k for k in requested if k not in here]
+    if skipped:
+        print(f"linear kernels not available here, skipped: {', '.join(skipped)}")
+    return [k for k in requested if k in here]
+
+
+def compare(name: str, frames: int, size: int, repeats: int, bf16: bool, kernels: list[str]) -> dict:
+    from pano3d.runtime.linear_modes import linear_mode
 
     official, build_ours, call_ours, params = (setup_must3r if name == "must3r" else setup_pi3)(frames, size)
     ours = build_ours()
-    onednn = use_onednn_linears(ours)
-    sides = {"official_fp32": (official, None), "ours_fp32": (lambda: call_ours(ours), None)}
-    if plain_side and onednn:
-        ours_plain = build_ours()  # plain nn.Linear (MKL sgemm)
-        sides["ours_fp32_plain"] = (lambda: call_ours(ours_plain), None)
+    sides = {"official_fp32": (official, None, None)}
+    for kernel in kernels:
+        sides[f"ours_fp32_{kernel}"] = (lambda: call_ours(ours), None, kernel)
     if bf16:
-        sides["ours_bf16"] = (lambda: call_ours(ours), torch.bfloat16)
+        sides["ours_bf16"] = (lambda: call_ours(ours), torch.bfloat16, "onednn")
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in sides}
     outputs: dict[str, dict] = {}
     load_before = os.getloadavg()
     with torch.inference_mode():
         for _ in range(repeats):
-            for side, (fn, dtype) in sides.items():
+            for side, (fn, dtype, kernel) in sides.items():
                 ctx = torch.autocast("cpu", dtype=dtype) if dtype else torch.autocast("cpu", enabled=False)
-                with ctx:
+                linears = linear_mode(ours, kernel) if kernel else contextlib.nullcontext()
+                with ctx, linears:
                     out, wall, cpu = _timed(fn)
                 outputs[side] = out
                 times[side].append((wall, cpu))
@@ -185,7 +196,7 @@ def compare(name: str, frames: int, size: int, repeats: int, bf16: bool, plain_s
         "frames": frames,
         "size": size,
         "params": params,
-        "onednn_linears": onednn,
+        "kernels": kernels,
         "repeats": repeats,
         "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
@@ -222,7 +233,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--no-bf16", action="store_true")
     parser.add_argument(
-        "--no-plain-side", action="store_true", help="skip the run of ours with plain nn.Linear (MKL sgemm)"
+        "--kernels", nargs="+", default=["mkl", "onednn", "numpy"], choices=["mkl", "onednn", "numpy"],
+        help="float32 linear kernels of ours, one side each",
     )
     parser.add_argument(
         "-o", "--output", default=None, help="default benchmarks/results/official_compare_<cpu kind>.json"
@@ -240,7 +252,7 @@ def main() -> None:
     results = []
     for name in args.models:
         frames = args.must3r_frames if name == "must3r" else args.pi3_frames
-        results.append(compare(name, frames, args.size, args.repeats, bf16, not args.no_plain_side))
+        results.append(compare(name, frames, args.size, args.repeats, bf16, available_kernels(args.kernels)))
     print(
         f"\n{'model':<8}{'side':<17}{'min wall s':>11}{'min cpu s':>10}{'frames/s':>9}"
         f"{'x wall':>8}{'x cpu':>7}  max rel err vs official fp32"

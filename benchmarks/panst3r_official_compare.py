@@ -29,16 +29,17 @@ Call sequence (the demo's `get_reconstructed_scene`, max_bs=1, float32, no autoc
 Frames: `--frames` random images in [-1, 1] of `--height` x `--width` (default 384 x 512, the
 512-res landscape shape of the demo), `--keyframes` linspace keyframes.
 
-Ours runs as `pano3d predict` does (oneDNN linears, `pano3d.layers.onednn_linear`); the
-`ours_fp32_plain` side (off with `--no-plain-side`) runs with plain `nn.Linear` (MKL sgemm). Runs are
-interleaved (official, ours, ours plain, official, ...), each side reports min over `--repeats` of
+Ours runs once per float32 linear kernel of `--kernels` (`pano3d.runtime.linear_modes`: `mkl` =
+plain `nn.Linear`, `onednn`, `numpy` = numpy's BLAS), sides `ours_fp32_<kernel>`; `pano3d predict`
+runs whichever its precision probe measures fastest. Runs are interleaved (official, ours per
+kernel, official, ...), each side reports min over `--repeats` of
 wall and process CPU time; the load average is recorded before and after. Outputs: per tensor
 max |ours - official| / max|official| (`rel_err`) and the norm ratio (`rel_err_norm`); label maps and
 segment lists after post-processing compared for equality.
 
     python benchmarks/panst3r_official_compare.py --panst3r-root /tmp/official/naver+panst3r \
         --official-root /tmp/official --extra-path /tmp/offdeps --versions v1 v2 --threads 1 \
-        --no-plain-side    # -o default: benchmarks/results/panst3r_official_compare_<cpu kind>.json
+        --kernels mkl numpy    # -o default: benchmarks/results/panst3r_official_compare_<cpu kind>.json
 """
 
 from __future__ import annotations
@@ -231,7 +232,7 @@ def _summary(head: dict, times: dict, outputs: dict) -> dict:
 def compare(official, version: str, args, save) -> dict:
     """Interleaved runs of every side; `save(result)` after each repeat (an interrupted run keeps
     what it measured)."""
-    from pano3d.layers.onednn_linear import use_onednn_linears
+    from pano3d.runtime.linear_modes import float32_kernels, linear_mode
 
     model, build_ours, names = build_pair(official, version, args.classes)
     ours = build_ours()
@@ -239,15 +240,21 @@ def compare(official, version: str, args, save) -> dict:
     torch.manual_seed(1)
     images = [torch.rand(3, args.height, args.width) * 2 - 1 for _ in range(args.frames)]
     sides = {"official_fp32": lambda: official_call(official, model, images, names, args.keyframes, method)}
-    onednn = use_onednn_linears(ours)
-    sides["ours_fp32"] = lambda: ours_call(ours, images, args.keyframes, method)
-    if onednn and not args.no_plain_side:
-        plain = build_ours()
-        sides["ours_fp32_plain"] = lambda: ours_call(plain, images, args.keyframes, method)
+    kernels = [k for k in args.kernels if k in float32_kernels()]
+
+    def ours_with(kernel: str):
+        def run():
+            with linear_mode(ours, kernel):
+                return ours_call(ours, images, args.keyframes, method)
+
+        return run
+
+    for kernel in kernels:
+        sides[f"ours_fp32_{kernel}"] = ours_with(kernel)
     head = {
         "version": version, "frames": args.frames, "keyframes": args.keyframes,
         "size": [args.height, args.width], "classes": args.classes, "postprocess": method,
-        "params": sum(p.numel() for p in model.parameters()), "onednn_linears": onednn,
+        "params": sum(p.numel() for p in model.parameters()), "kernels": kernels,
         "repeats": args.repeats, "load_average_before": os.getloadavg(),
     }  # fmt: skip
     times: dict[str, list] = {k: [] for k in sides}
@@ -284,7 +291,10 @@ def main() -> None:
     parser.add_argument("--classes", type=int, default=100, help="random class embeddings")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=None)
-    parser.add_argument("--no-plain-side", action="store_true", help="skip ours with plain nn.Linear")
+    parser.add_argument(
+        "--kernels", nargs="+", default=["mkl", "onednn", "numpy"], choices=["mkl", "onednn", "numpy"],
+        help="float32 linear kernels of ours, one side each (those that do not run here are skipped)",
+    )
     parser.add_argument("--profile", action="store_true", help="torch.profiler top ops of every run (slower)")
     parser.add_argument(
         "-o", "--output", default=None, help="default benchmarks/results/panst3r_official_compare_<kind>.json"

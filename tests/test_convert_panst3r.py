@@ -18,11 +18,11 @@ from pano3d.panst3r.io import load_panst3r
 from support.panst3r_support import (
     CLASSES,
     FIXTURE,
+    convert_fixture,
     dinov2_config_folder,
     rel_err,
     scene,
     scene_images,
-    siglip_folder,
 )
 
 
@@ -30,15 +30,7 @@ from support.panst3r_support import (
 def converted(tmp_path_factory):
     pytest.importorskip("transformers")
     pytest.importorskip("sentencepiece")
-    root = tmp_path_factory.mktemp("panst3r")
-    classes = root / "classes.txt"
-    classes.write_text("\n".join(CLASSES) + "\n")
-    out = root / "model"
-    args = ["convert", "panst3r", str(FIXTURE / "checkpoint.pth"), str(out),
-            "--dinov2", str(dinov2_config_folder(root)), "--text-encoder", str(siglip_folder(root)),
-            "--classes", str(classes)]  # fmt: skip
-    assert main(args) == 0
-    return out
+    return convert_fixture(tmp_path_factory.mktemp("panst3r"))
 
 
 def test_converted_folder_reproduces_the_official_outputs(converted):

@@ -17,7 +17,7 @@ from pano3d.inference.panst3r import predict_panst3r
 from pano3d.inference.prediction import Prediction
 from pano3d.inference.predictor import PredictOptions
 from pano3d.panst3r.io import load_panst3r
-from support.panst3r_support import CLASSES, FIXTURE, dinov2_config_folder, rel_err, scene, siglip_folder
+from support.panst3r_support import CLASSES, FIXTURE, convert_fixture, dinov2_config_folder, rel_err, scene
 
 
 @pytest.fixture(scope="module")
@@ -25,12 +25,7 @@ def assets(tmp_path_factory):
     pytest.importorskip("transformers")
     pytest.importorskip("sentencepiece")
     root = tmp_path_factory.mktemp("panst3r_e2e")
-    classes = root / "classes.txt"
-    classes.write_text("\n".join(CLASSES) + "\n")
-    args = ["convert", "panst3r", str(FIXTURE / "checkpoint.pth"), str(root / "model"),
-            "--dinov2", str(dinov2_config_folder(root)), "--text-encoder", str(siglip_folder(root)),
-            "--classes", str(classes)]  # fmt: skip
-    assert main(args) == 0
+    convert_fixture(root)
     frames = generate_scene(11, frames=6, size=(96, 64))
     images = root / "images"
     images.mkdir()

@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from pano3d.errors import UserError
+from pano3d.layers.blas_linear import BlasLinear, blas_linear_supported
 from pano3d.layers.onednn_linear import OneDNNLinear, onednn_linear_supported
 from pano3d.layers.rope2d import RoPE2D
 from pano3d.layers.transformer_block import TransformerBlock
@@ -40,6 +41,8 @@ def _running_candidate(model: nn.Module) -> str:
         return "int8"
     if torch.is_autocast_enabled("cpu"):
         return "bf16"
+    if any(type(m) is BlasLinear for m in model.modules()):
+        return "fp32+numpy"
     return "fp32+onednn" if any(type(m) is OneDNNLinear for m in model.modules()) else "fp32"
 
 
@@ -61,14 +64,16 @@ def _all_candidates(monkeypatch) -> None:
     monkeypatch.setattr(
         precision_module,
         "cpu_candidates",
-        lambda requested, train: ["fp32", "fp32+onednn", "int8", "bf16"] if requested == "auto" else ["fp32"],
+        lambda requested, train: (
+            ["fp32", "fp32+onednn", "fp32+numpy", "int8", "bf16"] if requested == "auto" else ["fp32"]
+        ),
     )
 
 
 @pytest.mark.parametrize("seed", range(12))
 def test_auto_never_picks_a_candidate_its_probe_measured_slower(seed, monkeypatch):
-    if not (onednn_linear_supported() and int8_supported() and probe_bf16(CPU)):
-        pytest.skip("needs oneDNN linears, int8 and bf16 autocast on this CPU")
+    if not (onednn_linear_supported() and blas_linear_supported() and int8_supported() and probe_bf16(CPU)):
+        pytest.skip("needs oneDNN and numpy-BLAS linears, int8 and bf16 autocast on this CPU")
     _all_candidates(monkeypatch)
     rng = random.Random(seed)
     model = TinyModel().eval()
@@ -79,7 +84,8 @@ def test_auto_never_picks_a_candidate_its_probe_measured_slower(seed, monkeypatc
     )
     seconds = chosen.seconds
     picked = {"fp32": "fp32", "bf16": "bf16", "int8": "int8"}[chosen.name]
-    picked = "fp32+onednn" if chosen.linears == "onednn" and chosen.name == "fp32" else picked
+    if chosen.name == "fp32" and chosen.linears != "mkl":
+        picked = f"fp32+{chosen.linears}"
     # nothing within its bound measured faster than the pick
     errors = measure(model, model_workload(model, (4, 4), 2), list(cost), timer=FakeTimer(model, cost)).errors
     for name, value in seconds.items():
@@ -123,8 +129,9 @@ def test_fp32_kernels_and_int8_are_close_to_the_reference():
     candidates = [c for c in cpu_candidates("auto", train=False) if c != "bf16"]
     result = measure(model, workload, candidates)
     assert result.errors["fp32"] == 0.0
-    if "fp32+onednn" in result.errors:
-        assert result.errors["fp32+onednn"] <= 1e-5
+    for kernel in ("fp32+onednn", "fp32+numpy"):
+        if kernel in result.errors:
+            assert result.errors[kernel] <= 1e-5
     if "int8" in result.errors:
         assert 0 < result.errors["int8"] <= 0.1
 

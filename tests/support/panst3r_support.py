@@ -54,6 +54,21 @@ def siglip_folder(root: Path) -> Path:
     return folder
 
 
+def convert_fixture(root: Path) -> Path:
+    """`pano3d convert panst3r` of the fixture checkpoint with the tiny DINOv2 config, SigLIP tower
+    and `CLASSES`, into root/model (needs transformers and sentencepiece)."""
+    from pano3d.cli.main import main
+
+    classes = root / "classes.txt"
+    classes.write_text("\n".join(CLASSES) + "\n")
+    out = root / "model"
+    args = ["convert", "panst3r", str(FIXTURE / "checkpoint.pth"), str(out),
+            "--dinov2", str(dinov2_config_folder(root)), "--text-encoder", str(siglip_folder(root)),
+            "--classes", str(classes)]  # fmt: skip
+    assert main(args) == 0
+    return out
+
+
 @functools.cache
 def fixture_model(portrait: str = "official"):
     """The fixture checkpoint converted in memory, with the official class embeddings."""

@@ -23,9 +23,8 @@ from pano3d.backbones.online.pointmap_head import postprocess_raw
 from pano3d.classes import load_class_set
 from pano3d.errors import UserError
 from pano3d.inference.inputs import InputFrames
-from pano3d.inference.predictor import cameras_from_geometry
+from pano3d.inference.predictor import cameras_from_geometry, resolve_run_precision
 from pano3d.inference.resize import online_target_size, prepare_frames
-from pano3d.layers.onednn_linear import onednn_inference
 from pano3d.panst3r.inference import PanSt3ROutput
 from pano3d.panst3r.model import PanSt3R
 from pano3d.panst3r.postprocess import PanopticResult, panoptic_postprocess
@@ -142,7 +141,12 @@ def predict_panst3r(model: PanSt3R, frames, options, method: str | None = None, 
     keyframes = min(options.keyframes, len(resized))
     device = model.class_embeddings.device
     method = method or model.config.postprocess
-    with onednn_inference(model, device, None):
+    # PanSt3R's parity is measured in float32: `auto` picks the fastest float32 linear kernel here
+    requested = "fp32" if options.precision == "auto" else options.precision
+    grid = (size[0] // model.config.backbone.patch_size, size[1] // model.config.backbone.patch_size)
+    precision = resolve_run_precision(model, requested, device, grid, min(len(resized), 8))
+    notes += precision.notes
+    with precision.applied(model), precision.autocast():
         run = run_panst3r(model, list(tensor.to(device)), keyframes, embeddings.to(device), method, seed)
     out, result, geometry = run.output, run.panoptic, run.geometry
     notes.append(f"PanSt3R: {len(out.keyframes)} keyframes (linspace) of {len(resized)} frames, {method}")

@@ -108,10 +108,11 @@ def cameras_from_geometry(local_points: torch.Tensor, points: torch.Tensor | Non
 class Predictor:
     """Runs a `Pano3D` model on decoded frames and post-processes the result into a `Prediction`.
 
-    On CPU the model's linear layers are converted in place to `OneDNNLinear` (same parameters
-    and outputs, faster CPU matmuls at inference, plain `nn.Linear` in training). Under bf16 their
-    weights are prepacked in bf16 for the duration of a prediction (10 % faster on the MUSt3R-size
-    model at 26 frames: autocast would re-cast every weight for each render chunk).
+    On CPU the model's linear layers run, for the duration of a prediction, on the kernel the
+    precision probe measured fastest here (`pano3d.runtime.precision`: MKL, oneDNN or numpy's BLAS
+    in float32; same parameters and outputs, plain `nn.Linear` again afterwards). Under bf16 their
+    weights are prepacked in bf16 (10 % faster on the MUSt3R-size model at 26 frames: autocast
+    would re-cast every weight for each render chunk).
     """
 
     def __init__(self, model, options: PredictOptions | None = None) -> None:

@@ -1,8 +1,10 @@
-"""How a module's linear layers compute during a CPU inference run: MKL, oneDNN, or int8.
+"""How a module's linear layers compute during a CPU inference run: MKL, oneDNN, numpy's BLAS, int8.
 
 - `mkl`: plain `nn.Linear` (torch's float32 `F.linear`, MKL sgemm on CPU).
 - `onednn`: `OneDNNLinear` (same parameters, `pano3d.layers.onednn_linear`); `prepack=True`
   keeps a reordered weight copy for the run (pays off under bf16 only, docs/performance.md §1b).
+- `numpy`: `BlasLinear` (same parameters, `pano3d.layers.blas_linear`): float32 GEMMs by numpy's
+  BLAS (OpenBLAS in numpy's wheels), its thread pool held at torch's thread count for the run.
 - `int8`: dynamic int8 quantization of the linears inside the transformer blocks (weights
   per output channel, activations per tensor, quantized at every call): torch's
   `torch.ao.nn.quantized.dynamic.Linear` (fbgemm / onednn engine). The other linears (heads,
@@ -25,10 +27,32 @@ from torch import nn
 from torch.ao.nn.quantized import dynamic as quantized_dynamic
 from torch.ao.quantization import per_channel_dynamic_qconfig
 
-from pano3d.layers.onednn_linear import OneDNNLinear, clear_prepacked, restore_linears, use_onednn_linears
+from pano3d.layers.blas_linear import (
+    BlasLinear,
+    blas_linear_supported,
+    blas_threads,
+    restore_blas_linears,
+    use_blas_linears,
+)
+from pano3d.layers.onednn_linear import (
+    OneDNNLinear,
+    clear_prepacked,
+    onednn_linear_supported,
+    restore_linears,
+    use_onednn_linears,
+)
 from pano3d.runtime.workload import is_block
 
-LINEAR_MODES = ("mkl", "onednn", "int8")
+LINEAR_MODES = ("mkl", "onednn", "numpy", "int8")
+
+
+FLOAT32_KERNELS = ("mkl", "onednn", "numpy")
+
+
+def float32_kernels() -> list[str]:
+    """The float32 linear kernels (`FLOAT32_KERNELS`) that run on this machine; `mkl` always does."""
+    runs = {"mkl": True, "onednn": onednn_linear_supported(torch.float32), "numpy": blas_linear_supported()}
+    return [k for k in FLOAT32_KERNELS if runs[k]]
 
 
 @functools.cache
@@ -68,7 +92,7 @@ def _block_linears(module: nn.Module, blocks_only: bool) -> list[tuple[nn.Module
     for scope in scopes:
         for parent in scope.modules():
             for name, child in parent.named_children():
-                if type(child) in (nn.Linear, OneDNNLinear) and id(child) not in seen:
+                if type(child) in (nn.Linear, OneDNNLinear, BlasLinear) and id(child) not in seen:
                     seen.add(id(child))
                     found.append((parent, name, child))
     return found
@@ -94,6 +118,7 @@ def linear_mode(module: nn.Module, mode: str, prepack: bool = False) -> Iterator
     """Run `module`'s linears as `mode` (see the module doc) inside the context."""
     if mode not in LINEAR_MODES:
         raise ValueError(f"linear mode {mode!r}; expected one of {LINEAR_MODES}")
+    restore_blas_linears(module)
     if mode == "mkl":
         restore_linears(module)
         yield
@@ -102,6 +127,15 @@ def linear_mode(module: nn.Module, mode: str, prepack: bool = False) -> Iterator
         restore_linears(module)
         with int8_linears(module):
             yield
+        return
+    if mode == "numpy":
+        restore_linears(module)
+        use_blas_linears(module)
+        try:
+            with blas_threads():
+                yield
+        finally:
+            restore_blas_linears(module)
         return
     use_onednn_linears(module, prepack=prepack)
     try:

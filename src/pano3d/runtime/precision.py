@@ -1,18 +1,18 @@
-"""Precision of a run, chosen by measurement: fp32 (MKL or oneDNN linears), bf16 autocast, int8.
+"""Precision of a run, chosen by measurement: fp32 (MKL, oneDNN or numpy-BLAS linears), bf16, int8.
 
 `resolve_precision(requested, device, model=...)` is the one place that decides, for inference
 (`Predictor`, `stream_predict`) and training (`Trainer`):
-- `fp32`: float32. On CPU inference the linear kernel (MKL sgemm or oneDNN) is the faster of the
-  two on the model's real shapes (they compute the same function, ≤ 1e-5 apart).
+- `fp32`: float32. On CPU inference the linear kernel (MKL sgemm, oneDNN or numpy's BLAS) is the
+  fastest of them on the model's real shapes (they compute the same function, ≤ 1e-5 apart).
 - `bf16`: bf16 autocast where it runs (else fp32 with a warning); oneDNN linears, prepacked.
 - `int8`: CPU inference only: dynamic int8 linears in the transformer blocks
   (`pano3d.runtime.linear_modes`). Opt-in; `auto` takes it only where measured faster *and*
   within its error bound.
 - `auto`: on CUDA bf16 where `torch.cuda.is_bf16_supported()`, else fp32. On CPU every candidate
-  that runs here (fp32 + MKL, fp32 + oneDNN, bf16, and int8 for inference) is timed on the model's
-  own blocks at the run's shapes (`pano3d.runtime.workload`), and the fastest one whose error
-  against fp32 + MKL is within `ERROR_BOUNDS` wins. Training times forward + backward, fp32 vs
-  bf16.
+  that runs here (fp32 + MKL, fp32 + oneDNN, fp32 + numpy BLAS, bf16, and int8 for inference) is
+  timed on the model's own blocks at the run's shapes (`pano3d.runtime.workload`), and the fastest
+  one whose error against fp32 + MKL is within `ERROR_BOUNDS` wins. Training times forward +
+  backward, fp32 vs bf16.
 
 A probe runs once per machine + software + model shape: the result is cached
 (`pano3d.runtime.probe_cache`, keyed by CPU model and flags, torch version, threads, the candidate
@@ -35,6 +35,7 @@ import torch
 from torch import nn
 
 from pano3d.errors import UserError
+from pano3d.layers.blas_linear import blas_label, blas_linear_supported
 from pano3d.layers.onednn_linear import onednn_linear_supported
 from pano3d.runtime import probe_cache
 from pano3d.runtime.linear_modes import int8_supported, linear_mode
@@ -42,24 +43,32 @@ from pano3d.runtime.workload import Workload, default_grid, item_runner, model_w
 from pano3d.utils.machine import cpu_model_and_flags
 
 REQUESTS = ("auto", "fp32", "bf16", "int8")
-PROBE_VERSION = 1
+PROBE_VERSION = 2
 # Largest probe error each candidate may have and still be chosen by `auto` (docs/performance.md):
 # fp32 kernels must compute the same function; bf16 measured 3e-3 to 8e-3 per block; int8 is held
 # to the error that left the demo segmentation and depth unchanged (benchmarks/int8_accuracy.py).
-ERROR_BOUNDS = {"fp32": 1e-5, "fp32+onednn": 1e-5, "bf16": 2e-2, "int8": 3e-2}
+ERROR_BOUNDS = {"fp32": 1e-5, "fp32+onednn": 1e-5, "fp32+numpy": 1e-5, "bf16": 2e-2, "int8": 3e-2}
 LABELS = {
     "fp32": "fp32 (MKL linears)",
     "fp32+onednn": "fp32 (oneDNN linears)",
+    "fp32+numpy": "fp32 (numpy BLAS linears)",
     "bf16": "bf16",
     "int8": "int8",
 }
+
+
+def label(name: str) -> str:
+    """A candidate's name for notes; numpy's BLAS is named with its library and kernel set."""
+    return f"fp32 ({blas_label()} linears)" if name == "fp32+numpy" else LABELS[name]
+
+
 STOP_FACTOR = 2.0  # a candidate is dropped once its partial time exceeds this x the best total
 
 
 @dataclass
 class Precision:
     """The resolved precision of a run: `dtype` is the autocast dtype (None: float32 compute);
-    `linears` how CPU inference runs the linears ("mkl", "onednn" or "int8")."""
+    `linears` how CPU inference runs the linears ("mkl", "onednn", "numpy" or "int8")."""
 
     device_type: str
     dtype: torch.dtype | None
@@ -107,7 +116,7 @@ def _from_name(name: str, device: torch.device) -> Precision:
         return Precision(device.type, torch.bfloat16, "onednn")
     if name == "int8":
         return Precision(device.type, None, "int8")
-    return Precision(device.type, None, "onednn" if name == "fp32+onednn" else "mkl")
+    return Precision(device.type, None, {"fp32+onednn": "onednn", "fp32+numpy": "numpy"}.get(name, "mkl"))
 
 
 def _onednn_available() -> bool:
@@ -121,6 +130,8 @@ def cpu_candidates(requested: str, train: bool) -> list[str]:
     names = ["fp32"]
     if requested in ("auto", "fp32") and _onednn_available():
         names.append("fp32+onednn")
+    if requested in ("auto", "fp32") and blas_linear_supported():
+        names.append("fp32+numpy")
     if requested == "auto" and int8_supported():
         names.append("int8")
     if requested == "auto" and probe_bf16(torch.device("cpu")):
@@ -144,7 +155,9 @@ class ProbeResult:
 
 @contextlib.contextmanager
 def _candidate(model: nn.Module, name: str, train: bool) -> Iterator[None]:
-    mode = {"fp32": "mkl", "fp32+onednn": "onednn", "bf16": "onednn", "int8": "int8"}[name]
+    mode = {"fp32": "mkl", "fp32+onednn": "onednn", "fp32+numpy": "numpy", "bf16": "onednn", "int8": "int8"}[
+        name
+    ]
     if train:
         mode = "mkl"
     dtype = torch.bfloat16 if name == "bf16" else None
@@ -262,9 +275,9 @@ def describe(result: ProbeResult, candidates: list[str], chosen: str, requested:
         mark = (
             "" if result.errors[name] <= bound else f", error {result.errors[name]:.1e} > bound {bound:.0e}"
         )
-        parts.append(f"{LABELS[name]} {sign}{result.seconds[name]:.3f} s{mark}")
+        parts.append(f"{label(name)} {sign}{result.seconds[name]:.3f} s{mark}")
     where = f"cached {result.cached_at}" if result.cached_at else "measured now"
-    return f"precision {requested} -> {LABELS[chosen]}: probe ({where}) " + ", ".join(parts)
+    return f"precision {requested} -> {label(chosen)}: probe ({where}) " + ", ".join(parts)
 
 
 def default_workload(model: nn.Module, train: bool) -> Workload:
@@ -308,7 +321,7 @@ def resolve_precision(
         workload = default_workload(model, train)
     if len(candidates) == 1 or model is None or not workload.items:
         precision = _from_name(candidates[0], device)
-        precision.notes.append(f"precision {requested} -> {LABELS[candidates[0]]} (nothing to compare)")
+        precision.notes.append(f"precision {requested} -> {label(candidates[0])} (nothing to compare)")
         return precision
     result = probe(model, device, workload, candidates, train=train, timer=timer)
     chosen = choose(result, candidates)
