@@ -32,6 +32,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pano3d.layers.onednn_linear import OneDNNLinear, clear_prepacked
+
 
 @functools.cache
 def blas_info() -> dict | None:
@@ -133,8 +135,6 @@ class BlasLinear(nn.Linear):
 def use_blas_linears(module: nn.Module) -> int:
     """Turn every plain (or oneDNN) linear inside `module` into a `BlasLinear`, in place; returns how
     many (0 where the numpy path does not run here). Undo with `restore_blas_linears`."""
-    from pano3d.layers.onednn_linear import OneDNNLinear, clear_prepacked
-
     if not blas_linear_supported():
         return 0
     clear_prepacked(module)
