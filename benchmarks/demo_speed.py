@@ -26,8 +26,8 @@ PHASES = {  # phase -> (file suffix, function name) whose cumulative CPU time is
     "scene generation": ("synth/generate.py", "generate_scene"),
     "prediction": ("inference/predictor.py", "predict"),
     "precision choice": ("runtime/precision.py", "resolve_precision"),
-    "saving outputs": ("inference/prediction.py", "save"),
-    "evaluation": ("cli/eval.py", "main_eval"),
+    "saving outputs": ("export/writer.py", "write_outputs"),
+    "evaluation": ("eval/run.py", "evaluate_dataset"),
 }
 
 CHILD = r"""
