@@ -93,3 +93,28 @@ def test_gradients_finite_and_batch_entry_point():
         assert torch.isfinite(tensor.grad).all()
     with pytest.raises(UserError, match="shapes disagree"):
         _loss(scene, points[:, :2], local, conf)
+
+
+def test_median_alpha_puts_the_optimal_confidence_at_alpha_median_over_error():
+    from pano3d.losses.geometry_online import _confidence_weighted
+
+    g = torch.Generator().manual_seed(3)
+    distance = 0.5 + 3 * torch.rand(200, generator=g)  # every error far above alpha = 0.2
+    valid = torch.ones(200, dtype=torch.bool)
+    # argmin over C >= 1 of C l - a log C is max(1, a / l): with a = 1 x median, the better half
+    optimum = torch.clamp(distance.median() / distance, min=1.0)
+    assert 90 <= int((optimum > 1).sum()) <= 110
+    for mode, alpha, best in (("median", 1.0, optimum), ("absolute", 0.2, torch.ones(200))):
+        at_best = _confidence_weighted(distance, best, valid, alpha, mode)
+        for factor in (0.98, 1.02):
+            moved = torch.clamp(best * factor, min=1.0)
+            assert float(_confidence_weighted(distance, moved, valid, alpha, mode)) >= float(at_best) - 1e-7
+    # the median is a constant of the step: no gradient flows through it into the errors
+    d = distance.clone().requires_grad_(True)
+    _confidence_weighted(d, optimum, valid, 1.0, "median").backward()
+    assert torch.allclose(d.grad, optimum / 200)
+
+
+def test_alpha_mode_is_validated():
+    with pytest.raises(UserError, match="alpha_mode"):
+        OnlineGeometryConfig(alpha_mode="mean").validate()

@@ -55,10 +55,20 @@ class OnlineGeometryConfig:
     alpha: float = 0.2  # weight of the -log(conf) regulariser
     metric_scale: bool = False  # divide the prediction by the GT factor (learn metric scale)
     loss_in_log: bool = True  # compare xyz/|xyz| * log1p(|xyz|) instead of xyz
+    # "absolute": alpha as given (MUSt3R). "median": alpha x the term's median error over the
+    # batch's valid pixels (no gradient). The optimal confidence is max(1, alpha_eff / error), so
+    # with "absolute" a model whose errors are all far above alpha learns C = 1 everywhere (the
+    # small default model did: docs/results.md); "median" with alpha 1 keeps C > 1 on the better
+    # half of the points, ranked by their error.
+    alpha_mode: str = "absolute"
 
     def validate(self) -> None:
         if self.alpha < 0:
             raise UserError(f"config key 'online.alpha': must be >= 0, got {self.alpha}")
+        if self.alpha_mode not in ("absolute", "median"):
+            raise UserError(
+                f"config key 'online.alpha_mode': 'absolute' or 'median', got {self.alpha_mode!r}"
+            )
 
 
 @dataclass

@@ -7,6 +7,9 @@ camera's frame), both weighted by the same confidence:
     l_p    = || f(X_p / z_pred) - f(X^gt_p / z_gt) ||_2,      f = log-norm (or identity)
     L_term = mean_{valid p} ( C_p * l_p - alpha * log C_p ),   L_geo = L_global + L_local
 
+(`alpha_mode: median` replaces alpha by alpha * median_p(l_p), without gradient: see
+`OnlineGeometryConfig`.)
+
 z_gt is the mean distance of the valid GT global points over all views of a sequence; z_pred is the
 same statistic of the predicted global points (or z_gt when `metric_scale`). The local pointmaps
 use the same factors as the global ones.
@@ -23,10 +26,19 @@ from pano3d.losses.config import OnlineGeometryConfig
 from pano3d.losses.gt_geometry import average_distance, gt_local_points, log_norm
 
 
-def _confidence_weighted(distance: torch.Tensor, conf: torch.Tensor, valid: torch.Tensor, alpha: float):
+def _confidence_weighted(
+    distance: torch.Tensor,
+    conf: torch.Tensor,
+    valid: torch.Tensor,
+    alpha: float,
+    alpha_mode: str = "absolute",
+):
     if not bool(valid.any()):
         return (distance * conf).sum() * 0  # keeps the graph connected with no valid pixel
-    return (distance[valid] * conf[valid] - alpha * torch.log(conf[valid])).mean()
+    distance, conf = distance[valid], conf[valid]
+    if alpha_mode == "median":
+        alpha = alpha * distance.detach().median()
+    return (distance * conf - alpha * torch.log(conf)).mean()
 
 
 def online_geometry_loss(
@@ -71,8 +83,9 @@ def online_geometry_loss(
     if config.loss_in_log:
         pred_global, pred_local = log_norm(pred_global), log_norm(pred_local)
         gt_global, gt_local = log_norm(gt_global), log_norm(gt_local)
-    loss_global = _confidence_weighted((pred_global - gt_global).norm(dim=-1), conf, valid, config.alpha)
-    loss_local = _confidence_weighted((pred_local - gt_local).norm(dim=-1), conf, valid, config.alpha)
+    alpha, mode = config.alpha, config.alpha_mode
+    loss_global = _confidence_weighted((pred_global - gt_global).norm(dim=-1), conf, valid, alpha, mode)
+    loss_local = _confidence_weighted((pred_local - gt_local).norm(dim=-1), conf, valid, alpha, mode)
     return {"loss_geo": loss_global + loss_local, "loss_global": loss_global, "loss_local": loss_local}
 
 
