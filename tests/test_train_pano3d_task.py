@@ -106,6 +106,29 @@ def test_init_from_keeps_the_head_only_when_its_config_matches(tmp_path):
         torch.testing.assert_close(grown.head.image_features.net.state_dict(), imagenet, rtol=0, atol=0)
 
 
+def test_reset_confidence_restarts_a_floored_confidence_and_keeps_everything_else(tmp_path):
+    import torch
+
+    from pano3d.backbones.online.pointmap_head import LinearPointmapHead, postprocess_raw
+    from pano3d.train.pano3d_task import Pano3DTask, Pano3DTaskConfig
+
+    options = {"model": "tiny", "text_encoder": "hash:32"}
+    first = Pano3DTask(Pano3DTaskConfig(**options)).build_model().model
+    heads = [m for m in first.modules() if isinstance(m, LinearPointmapHead)]
+    assert heads
+    with torch.no_grad():
+        for head in heads:  # a confidence trained to its floor: raw -> -30, C = 1
+            head.proj.bias[6 * head.patch_size**2 :] = -30.0
+    folder = first.save_pretrained(tmp_path / "floored")
+    reset = Pano3DTask(Pano3DTaskConfig(init_from=str(folder), reset_confidence=True, **options))
+    model = reset.build_model().model
+    changed = {k for k, v in model.state_dict().items() if not torch.equal(v, first.state_dict()[k])}
+    assert changed and all(k.endswith(("head_dec.proj.weight", "head_dec.proj.bias")) for k in changed)
+    head = next(m for m in model.modules() if isinstance(m, LinearPointmapHead))
+    raw = head(torch.randn(1, 4, head.proj.in_features), (2 * head.patch_size, 2 * head.patch_size))
+    assert torch.equal(postprocess_raw(raw)["conf"], torch.full(raw.shape[:-1], 2.0))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("encoder_only", [True, False])
 def test_dense_stage_on_a_pool_lowers_the_dense_losses(tmp_path, encoder_only):

@@ -3,7 +3,10 @@
 # runs/phase_c_800 --checkpoint runs/synth_v2_phase_c/checkpoints/step-00000800`), trains only the
 # geometry decoder (every other group at lr 1e-9) for 120 steps with `online.alpha_mode: median`,
 # alpha 1; then `pano3d eval --model <run>/model --protocol iggt` scores the confidence AUROC.
-run_dir: runs/synth_v2_conf_median
+# Run 1 (this file as committed first): the confidence stayed at its floor (AUROC 0.494): phase C's
+# confidence logits sit at -6 to -16 (median about -11), where C = 1 + e^x has no gradient. Run 2 adds `reset_confidence`
+# (the confidence channel restarts at C = 2) and writes to runs/synth_v2_conf_median_reset.
+run_dir: runs/synth_v2_conf_median_reset
 steps: 120
 seed: 2
 device: auto
@@ -17,6 +20,7 @@ task:
     model: small
     init_from: runs/phase_c_800
     init_head: matching
+    reset_confidence: true
     model_overrides:
       freeze_encoder: false
       head: {stem_channels: 32, dense_aux: true, image_backbone: efficientnet_lite0}

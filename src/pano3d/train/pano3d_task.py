@@ -28,6 +28,7 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from pano3d.backbones.online.pointmap_head import LinearPointmapHead
 from pano3d.classes import load_class_set
 from pano3d.config import from_dict, to_dict
 from pano3d.data.dataset import SequenceDataset, collate
@@ -94,6 +95,8 @@ class Pano3DTaskConfig:
         requested head anew (the E / F / gamma ablations), "matching" keeps every head tensor whose
         name and shape match (e.g. to add an image branch to a trained head).
     A head with `image_backbone` starts that CNN from its ImageNet weights unless init_from has it.
+    reset_confidence: at step 0, zero the pointmap head's confidence channel (C = 2 everywhere), so
+        that a confidence stuck at its floor in init_from can learn again (`LinearPointmapHead`).
     text_encoder / text_template: the text space of the class matrix C (see pano3d.text).
     """
 
@@ -102,6 +105,7 @@ class Pano3DTaskConfig:
     model_overrides: dict[str, Any] = field(default_factory=dict)
     init_from: str = ""
     init_head: Literal["fresh", "matching"] = "fresh"
+    reset_confidence: bool = False
     text_encoder: str = "minilm"
     text_template: str = "{}"
     losses: LossConfig = field(default_factory=LossConfig)
@@ -211,6 +215,10 @@ class Pano3DTask:
         if cfg.head.class_head == "text":
             cfg.head.text_dim = int(embed_texts(names[:1], self.config.text_encoder).shape[1])
         model, head_loaded = self._initial_model(cfg) if self.config.init_from else (Pano3D(cfg), set())
+        if self.config.reset_confidence:
+            for module in model.modules():
+                if isinstance(module, LinearPointmapHead):
+                    module.reset_confidence()
         branch_loaded = any(k.startswith("image_features.") for k in head_loaded)
         if model.head.image_features is not None and not branch_loaded:
             model.head.image_features.load_imagenet()

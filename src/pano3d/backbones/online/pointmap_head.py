@@ -24,6 +24,16 @@ class LinearPointmapHead(nn.Module):
         self.patch_size = patch_size
         self.proj = nn.Linear(dim, HEAD_CHANNELS * patch_size * patch_size)
 
+    @torch.no_grad()
+    def reset_confidence(self) -> None:
+        """Zero the confidence channel's weights and bias: raw 0, confidence 1 + e^0 = 2 everywhere.
+
+        A confidence trained down to its floor (raw -> -inf, C = 1 + e^raw -> 1) gets gradients
+        scaled by e^raw ~ 0 and cannot leave it under any loss; from raw 0 it gets full ones."""
+        rows = slice(6 * self.patch_size**2, 7 * self.patch_size**2)  # channel 6 of pixel_shuffle
+        self.proj.weight[rows] = 0.0
+        self.proj.bias[rows] = 0.0
+
     def forward(self, tokens: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
         H, W = image_size
         p = self.patch_size
