@@ -91,8 +91,8 @@ def main() -> None:
                 + "  ".join(f"{k} {v:6.1f}" for k, v in gflops.items())
             )
     totals = {}
+    total_flops = sum(2.0 * r * i * o for r, i, o in SHAPES)
     for name in rows_out[0]["gflops"]:
-        total_flops = sum(2.0 * r * i * o for r, i, o in SHAPES)
         total_seconds = sum(
             2.0 * r * i * o / row["gflops"][name] / 1e9 for (r, i, o), row in zip(SHAPES, rows_out)
         )

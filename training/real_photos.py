@@ -75,8 +75,7 @@ def stereo_scores(pred: Prediction, disparity: np.ndarray, photo_width: int) -> 
     gt_depth[~np.isfinite(disparity)] = np.nan
     gt_small = np.asarray(Image.fromarray(gt_depth.astype(np.float32)).resize((width, height), Image.NEAREST))
     # the right view's GT is not shipped; only the left view (frame 0) is scored for depth
-    depth = pred.depth[0] if pred.depth is not None else _depth(pred, 0)
-    abs_rel, delta = median_scaled(depth, gt_small)
+    abs_rel, delta = median_scaled(pred.depth[0], gt_small)  # the network's own-camera depth
     focal = [float(k[0, 0]) * photo_width / width for k in pred.intrinsics]
     left_to_right = np.linalg.inv(pred.camera_poses[0]) @ pred.camera_poses[1]
     t = left_to_right[:3, 3]
@@ -89,14 +88,6 @@ def stereo_scores(pred: Prediction, disparity: np.ndarray, photo_width: int) -> 
         "baseline_direction_error_deg": angle,
         "prediction_size": [height, width],
     }
-
-
-def _depth(pred: Prediction, view: int) -> np.ndarray:
-    """Depth of a view in its own camera: the z of its points mapped into that camera."""
-    c2w = pred.camera_poses[view]
-    world = pred.points[view].reshape(-1, 3)
-    local = (world - c2w[:3, 3]) @ c2w[:3, :3]
-    return local[:, 2].reshape(pred.points.shape[1:3])
 
 
 def main() -> None:

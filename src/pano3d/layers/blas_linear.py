@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
@@ -37,15 +38,14 @@ from pano3d.layers.onednn_linear import OneDNNLinear, clear_prepacked
 
 @functools.cache
 def blas_info() -> dict | None:
-    """numpy's BLAS as threadpoolctl reports it ({'internal_api': 'openblas', 'version': ...,
-    'architecture': 'Haswell', ...}), or None where threadpoolctl or a BLAS is missing."""
+    """numpy's BLAS as threadpoolctl reports it ({'internal_api': 'openblas', 'prefix': ...,
+    'version': ..., 'architecture': 'Haswell', ...}), or None where threadpoolctl or a BLAS is missing."""
     try:
         from threadpoolctl import threadpool_info
     except ImportError:
         return None
-    numpy_dir = str(np.__file__).rsplit("/", 2)[0]
+    numpy_dir = os.path.dirname(np.__file__)  # wheels put the library in numpy/ or numpy.libs/
     pools = [p for p in threadpool_info() if p.get("user_api") == "blas"]
-    # prefer the BLAS loaded from numpy's own wheel folder (scipy may load a second one)
     pools.sort(key=lambda p: not str(p.get("filepath", "")).startswith(numpy_dir))
     return pools[0] if pools else None
 
@@ -163,11 +163,12 @@ def blas_threads(threads: int | None = None) -> Iterator[None]:
     count), numpy's BLAS itself on one thread each. Without threadpoolctl, BLAS keeps its own
     threads and the GEMMs are not split."""
     global _workers, _pool
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
+    info = blas_info()  # None without threadpoolctl
+    if info is None:
         yield
         return
+    from threadpoolctl import threadpool_limits  # present: blas_info found it
+
     workers = max(1, threads or torch.get_num_threads())
     saved = (_workers, _pool)
     pool = (
@@ -175,7 +176,7 @@ def blas_threads(threads: int | None = None) -> Iterator[None]:
     )
     _workers, _pool = workers, pool
     try:
-        with threadpool_limits(limits=1, user_api="blas"):
+        with threadpool_limits(limits={info["prefix"]: 1}):  # numpy's library only, not torch's MKL
             yield
     finally:
         _workers, _pool = saved

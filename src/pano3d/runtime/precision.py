@@ -35,10 +35,9 @@ import torch
 from torch import nn
 
 from pano3d.errors import UserError
-from pano3d.layers.blas_linear import blas_label, blas_linear_supported
-from pano3d.layers.onednn_linear import onednn_linear_supported
+from pano3d.layers.blas_linear import blas_label
 from pano3d.runtime import probe_cache
-from pano3d.runtime.linear_modes import int8_supported, linear_mode
+from pano3d.runtime.linear_modes import float32_kernels, int8_supported, linear_mode
 from pano3d.runtime.workload import Workload, default_grid, item_runner, model_workload
 from pano3d.utils.machine import cpu_model_and_flags
 
@@ -62,6 +61,8 @@ def label(name: str) -> str:
     return f"fp32 ({blas_label()} linears)" if name == "fp32+numpy" else LABELS[name]
 
 
+# the linear mode (`pano3d.runtime.linear_modes`) each candidate runs its linears in
+LINEARS = {"fp32": "mkl", "fp32+onednn": "onednn", "fp32+numpy": "numpy", "bf16": "onednn", "int8": "int8"}
 STOP_FACTOR = 2.0  # a candidate is dropped once its partial time exceeds this x the best total
 
 
@@ -112,15 +113,7 @@ def probe_bf16(device: torch.device) -> bool:
 
 
 def _from_name(name: str, device: torch.device) -> Precision:
-    if name == "bf16":
-        return Precision(device.type, torch.bfloat16, "onednn")
-    if name == "int8":
-        return Precision(device.type, None, "int8")
-    return Precision(device.type, None, {"fp32+onednn": "onednn", "fp32+numpy": "numpy"}.get(name, "mkl"))
-
-
-def _onednn_available() -> bool:
-    return onednn_linear_supported(torch.float32)
+    return Precision(device.type, torch.bfloat16 if name == "bf16" else None, LINEARS[name])
 
 
 def cpu_candidates(requested: str, train: bool) -> list[str]:
@@ -128,10 +121,8 @@ def cpu_candidates(requested: str, train: bool) -> list[str]:
     if train:
         return ["fp32", "bf16"] if requested == "auto" and probe_bf16(torch.device("cpu")) else ["fp32"]
     names = ["fp32"]
-    if requested in ("auto", "fp32") and _onednn_available():
-        names.append("fp32+onednn")
-    if requested in ("auto", "fp32") and blas_linear_supported():
-        names.append("fp32+numpy")
+    if requested in ("auto", "fp32"):
+        names += [f"fp32+{kernel}" for kernel in float32_kernels() if kernel != "mkl"]
     if requested == "auto" and int8_supported():
         names.append("int8")
     if requested == "auto" and probe_bf16(torch.device("cpu")):
@@ -155,11 +146,7 @@ class ProbeResult:
 
 @contextlib.contextmanager
 def _candidate(model: nn.Module, name: str, train: bool) -> Iterator[None]:
-    mode = {"fp32": "mkl", "fp32+onednn": "onednn", "fp32+numpy": "numpy", "bf16": "onednn", "int8": "int8"}[
-        name
-    ]
-    if train:
-        mode = "mkl"
+    mode = "mkl" if train else LINEARS[name]
     dtype = torch.bfloat16 if name == "bf16" else None
     with linear_mode(model, mode, prepack=dtype is not None and not train):
         grad = torch.enable_grad() if train else torch.inference_mode()
