@@ -1,19 +1,17 @@
 """training/ship_default_model.py: the recommended min_confidence comes from a held-out IGGT report."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+
+from support.train_support import load_training_script
 
 SCRIPT = Path(__file__).parents[1] / "training" / "ship_default_model.py"
 
 
 @pytest.fixture(scope="module")
 def ship():
-    spec = importlib.util.spec_from_file_location("ship_default_model", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_training_script("ship_default_model")
 
 
 def _report(auroc: float) -> dict:
@@ -39,6 +37,7 @@ def test_a_confidence_that_ranks_nothing_keeps_every_point(ship):
 def test_both_recipes_name_their_training_commands(ship):
     assert set(ship.RECIPES) == {"v1", "v2"}
     for recipe in ship.RECIPES.values():
-        assert all(step.startswith("pano3d train configs/") for step in recipe["steps"])
         for step in recipe["steps"]:
-            assert (SCRIPT.parents[1] / step.split()[2]).is_file()
+            assert step.startswith(("pano3d train configs/", "python training/"))
+            named = next(word for word in step.split() if word.endswith((".yaml", ".py")))
+            assert (SCRIPT.parents[1] / named).is_file()

@@ -1,8 +1,8 @@
 """Ship a trained model folder as the embedded default model `pano3d-synth-small`.
 
     python training/ship_default_model.py runs/synth_small_stage2 --recipe v1 --steps 1400
-    python training/ship_default_model.py training/synth_v2/phase_c --recipe v2 \
-        --run-dir runs/synth_v2_phase_c --confidence-from eval_phase_c.json
+    python training/ship_default_model.py runs/phase_c_conf --recipe v2 \
+        --run-dir runs/synth_v2_phase_c --confidence-from eval_val.json
 
 The model is read from `MODEL` (a model folder, or a run folder holding `model/`). Writes
 `src/pano3d/weights/pano3d-synth-small/` (config.json with a "provenance" record: recipe, data
@@ -11,7 +11,8 @@ resolved config (`--run-dir`, default MODEL) to `training/pano3d-synth-small/` f
 docs/results.md.
 
 `min_confidence`, the recommended threshold of exported points: with `--confidence-from`, an IGGT
-report of this model on held-out scenes (`pano3d eval --protocol iggt -o REPORT`), it is the
+report of this model on validation scenes (`pano3d eval --protocol iggt -o REPORT`; not the
+held-out ones, since choosing the threshold is a selection), it is the
 confidence below which the `--drop` fraction of points lies, provided the report's AUROC shows the
 confidence ranks points by error (≥ `--min-auroc`); otherwise 1.0, the confidence floor, which
 keeps every point (the library default 1.5 would export none from a model whose confidence stays
@@ -51,6 +52,8 @@ RECIPES = {
             "pano3d train configs/synth_v2/phase_a_dense.yaml  (encoder + stem + bridge, dense losses)",
             "pano3d train configs/synth_v2/phase_b_geometry.yaml  (+ geometry decoder, MUSt3R loss)",
             "pano3d train configs/synth_v2/phase_c_joint.yaml  (joint G + S, ImageNet image branch)",
+            "python training/fit_confidence.py MODEL --data data/synth_pool_v2 --scenes 64  (phase D: "
+            "the confidence rows refit to the exported points' errors on training scenes)",
         ],
         "data_seeds": {
             "train": "the rolling pool of seed 10000019 (data/synth_pool_v2, `task.options.pool`)",

@@ -1,7 +1,8 @@
-"""Helpers shared by the trainer tests: a small toy config and weight comparison."""
+"""Helpers shared by the trainer tests: a small toy config, weight comparison, training scripts."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -18,8 +19,13 @@ REPO = Path(__file__).resolve().parents[2]  # tests/support/ -> the repository r
 def toy_config(run_dir: Path, **overrides) -> TrainConfig:
     """A deterministic fp32 CPU toy recipe; `overrides` replace top-level / nested dict entries."""
     data = {
-        "run_dir": str(run_dir), "steps": 30, "seed": 3, "device": "cpu", "precision": "fp32",
-        "deterministic": True, "threads": 1,
+        "run_dir": str(run_dir),
+        "steps": 30,
+        "seed": 3,
+        "device": "cpu",
+        "precision": "fp32",
+        "deterministic": True,
+        "threads": 1,
         "task": {"name": "toy", "options": {"num_samples": 40, "hidden": 16, "dropout": 0.2}},
         "optim": {"lr": 5e-3, "groups": {"segmentation": {"lr": 5e-3, "weight_decay": 0.05}}},
         "schedule": {"warmup_steps": 4, "decay_at": [0.5, 0.8], "decay_factor": 0.5},
@@ -55,6 +61,18 @@ def subprocess_env() -> dict[str, str]:
 
 def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "pano3d", *args], env=subprocess_env(), capture_output=True, text=True,
-        timeout=timeout, cwd=REPO,
+        [sys.executable, "-m", "pano3d", *args],
+        env=subprocess_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
     )
+
+
+def load_training_script(name: str):
+    """`training/<name>.py` imported as a module (the scripts are not a package)."""
+    spec = importlib.util.spec_from_file_location(name, REPO / "training" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -1,5 +1,6 @@
 """Validation losses of finished ablation rows, all scored the same way (joint stage: geometry and
-segmentation losses) on the validation scenes of configs/ablations/base.yaml.
+segmentation losses) on the validation scenes of their training config (--config, default
+configs/ablations/base.yaml).
 
     python training/ablations/val_losses.py runs/ablations/joint runs/ablations/gamma_1 ... -o OUT.json
 
@@ -27,15 +28,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="ablation run folders (each holds model/)")
     parser.add_argument("-o", "--output", type=Path, required=True)
+    parser.add_argument("--config", type=Path, default=BASE, help="the rows' training config")
     args = parser.parse_args()
     torch.manual_seed(0)
     results = {}
     for run in args.runs:
         # the row's own head config, so that its trained head is loaded (not re-initialised)
         _, saved = read_backbone_config(run / "model")
-        head = {k: saved["head"][k] for k in ("feature_mode", "grad_scale")}
+        head = saved["head"]
         cfg = apply_overrides(
-            load_config(TrainConfig, BASE),
+            load_config(TrainConfig, args.config),
             [
                 "task.options.stage=joint",
                 f"task.options.init_from={run / 'model'}",

@@ -255,7 +255,7 @@ def aligned_points(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOption
     return sim3.apply(points), {"scale": sim3.scale, "degenerate": sim3.degenerate}
 
 
-def _relative_point_errors(gt: SceneGroundTruth, points: np.ndarray) -> np.ndarray:
+def relative_point_errors(gt: SceneGroundTruth, points: np.ndarray) -> np.ndarray:
     """(N, h, w) || point - GT point || / GT depth at the points' resolution (NaN without GT)."""
     depth, intrinsics = depth_at_resolution(gt, points.shape[1:3])
     gt_points = lift_depth(depth, intrinsics, gt.poses)
@@ -295,7 +295,7 @@ def iggt_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: IggtOptions | 
     if pred.points is not None:
         points, alignment = aligned_points(gt, pred, opts)
         if pred.confidence is not None:
-            out["confidence"] = confidence_ranking(_relative_point_errors(gt, points), pred.confidence)
+            out["confidence"] = confidence_ranking(relative_point_errors(gt, points), pred.confidence)
     if semantic is not None and points is not None:
         gt_points = lift_depth(gt.depth, gt.intrinsics, gt.poses)
         gt_valid = (gt.depth > 0) & np.isfinite(gt_points).all(axis=-1)

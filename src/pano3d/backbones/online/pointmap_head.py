@@ -30,9 +30,16 @@ class LinearPointmapHead(nn.Module):
 
         A confidence trained down to its floor (raw -> -inf, C = 1 + e^raw -> 1) gets gradients
         scaled by e^raw ~ 0 and cannot leave it under any loss; from raw 0 it gets full ones."""
-        rows = slice(6 * self.patch_size**2, 7 * self.patch_size**2)  # channel 6 of pixel_shuffle
-        self.proj.weight[rows] = 0.0
-        self.proj.bias[rows] = 0.0
+        p2 = self.patch_size**2
+        self.set_confidence_rows(torch.zeros(p2, self.proj.in_features), torch.zeros(p2))
+
+    @torch.no_grad()
+    def set_confidence_rows(self, weight: torch.Tensor, bias: torch.Tensor) -> None:
+        """Replace the confidence channel: weight (p*p, D), bias (p*p); row dy*p + dx gives the raw
+        confidence of pixel (dy, dx) inside each token's patch (C = 1 + e^raw)."""
+        rows = slice(6 * self.patch_size**2, 7 * self.patch_size**2)
+        self.proj.weight[rows] = weight.to(self.proj.weight)
+        self.proj.bias[rows] = bias.to(self.proj.bias)
 
     def forward(self, tokens: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
         H, W = image_size
