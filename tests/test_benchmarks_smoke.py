@@ -33,12 +33,14 @@ def test_matmul_peak(tmp_path):
 
 @needs_bf16_autocast
 def test_bf16_leaves_the_demo_segmentation_unchanged(tmp_path):
-    """The shipped model on the demo scene, fp32 vs bf16 autocast (measured: 99.90 % of the pixels
-    keep their class, 2D mIoU 7.37 % vs 7.36 %; docs/performance.md §1)."""
+    """The shipped model on the demo scene, fp32 vs bf16 autocast. Measured with the v2 model on the
+    AVX2 EPYC: 98.75 % of the pixels keep their class and 99.29 % their instance, 2D mIoU 37.44 % vs
+    37.48 % (benchmarks/results/bf16_segmentation_avx2_v2_model.json; v1, whose output was mostly
+    walls and floors, kept 99.90 %; docs/performance.md §9c)."""
     out = tmp_path / "s.json"
     _run("bf16_segmentation.py", "--scenes", "1", "-o", str(out))
     (row,) = json.loads(out.read_text())["rows"]
-    assert row["semantic_agreement"] >= 0.995 and row["instance_agreement"] >= 0.995
+    assert row["semantic_agreement"] >= 0.98 and row["instance_agreement"] >= 0.985
     assert abs(row["miou2d"]["fp32"] - row["miou2d"]["bf16"]) <= 0.005
     assert row["points_rel_err_p99"] <= 1e-2
 

@@ -1,6 +1,6 @@
 """The embedded default model `pano3d-synth-small`: shipped, loadable by name, documented, and as
-good on freshly generated held-out scenes as docs/results.md says (thresholds a little below the
-20-scene numbers there, since three scenes vary more)."""
+good on freshly generated held-out scenes as docs/results.md says (thresholds just under what these
+three scenes measured, so a regression fails)."""
 
 from __future__ import annotations
 
@@ -13,16 +13,19 @@ from pano3d.model import Pano3D, available_model_names, read_provenance
 from pano3d.model.io import weights_dir
 
 NAME = "pano3d-synth-small"
-HELD_OUT_SEED = 2_000_029  # scene_seed(2_000_029, i): never used in training (docs/results.md)
-# measured on held-out scenes 0-2 (the ones generated here): 2D mIoU 0.1074, mesh mIoU3D 0.0554,
-# PQ 0.1317, per-view AbsRel 22.9 %; the 20-scene numbers are in docs/results.md. Class-agnostic
-# AP50 is 0 there, so it has no threshold (a ">= 0" check could not fail).
+HELD_OUT_SEED = 4_000_037  # scene_seed(4_000_037, i): never used in training or selection (docs/results.md)
+HELD_OUT_SCENE = ["--frames", "16", "--size", "192x144"]
+# measured on held-out scenes 0-2 (the ones generated here): 2D mIoU 0.4198, mesh mIoU3D 0.2355,
+# PQ 0.2728, class-agnostic AP25 0.2504 (AP50 0.0668), per-view AbsRel 26.34 %, confidence AUROC
+# 0.615; the 20-scene numbers are in docs/results.md.
 THRESHOLDS = {
-    ("iggt", "miou2d"): 0.09,
-    ("unite", "miou3d"): 0.045,
-    ("pq", "pq"): 0.11,
+    ("iggt", "miou2d"): 0.40,
+    ("unite", "miou3d"): 0.22,
+    ("pq", "pq"): 0.26,
 }
-MAX_ABS_REL_PERCENT = 26.0
+MIN_AGNOSTIC_AP25 = 0.22
+MIN_CONFIDENCE_AUROC = 0.58
+MAX_ABS_REL_PERCENT = 28.0
 
 
 def test_shipped_folder_is_small_and_records_its_recipe():
@@ -31,23 +34,27 @@ def test_shipped_folder_is_small_and_records_its_recipe():
     assert sorted(p.name for p in folder.iterdir()) == ["config.json", "model.safetensors"]
     assert sum(p.stat().st_size for p in folder.iterdir()) <= 25 * 2**20
     record = read_provenance(NAME)
-    assert any("synth_small_stage2.yaml" in step for step in record["recipe"])
+    assert any("synth_v2/phase_c_joint.yaml" in step for step in record["recipe"])
     assert "train" in record["data_seeds"] and record["commit"]
+    assert record["confidence_fit"]["scenes"] == 64  # phase D: training/fit_confidence.py
     model = Pano3D.from_pretrained(NAME)
-    assert model.default_resolution == 160 and model.config.backbone == "online"
+    assert model.default_resolution == 192 and model.config.backbone == "online"
+    assert model.config.min_confidence > 1.0  # the confidence ranks points, so it filters some
     assert model.config.head.text_encoder == "minilm" and len(model.class_names) == 18
 
 
 @pytest.mark.slow
 def test_metrics_on_fresh_held_out_scenes(tmp_path):
     data = tmp_path / "held_out"
-    argv = ["synth", str(data), "--scenes", "3", "--frames", "24", "--size", "160x160"]
+    argv = ["synth", str(data), "--scenes", "3", *HELD_OUT_SCENE]
     assert main([*argv, "--seed", str(HELD_OUT_SEED), "--quiet"]) == 0
     report = tmp_path / "report.json"
     assert main(["eval", "--data", str(data), "--model", NAME, "-o", str(report), "--quiet"]) == 0
     aggregate = json.loads(report.read_text())["aggregate"]
     for (protocol, key), threshold in THRESHOLDS.items():
         assert aggregate[protocol][key] >= threshold, (protocol, key, aggregate[protocol][key])
+    assert aggregate["unite"]["instance_agnostic"]["ap25"] >= MIN_AGNOSTIC_AP25
+    assert aggregate["iggt"]["confidence"]["auroc"] >= MIN_CONFIDENCE_AUROC
     assert aggregate["iggt"]["depth_abs_rel"] <= MAX_ABS_REL_PERCENT
 
 
@@ -71,7 +78,7 @@ def test_no_far_points_and_every_point_at_its_own_depth(tmp_path):
     from pano3d.inference.predictor import PredictOptions, Predictor
 
     data = tmp_path / "scene"
-    argv = ["synth", str(data), "--scenes", "1", "--frames", "8", "--size", "160x160"]
+    argv = ["synth", str(data), "--scenes", "1", "--frames", "8", "--size", "192x144"]
     assert main([*argv, "--seed", str(HELD_OUT_SEED), "--quiet"]) == 0
     frames = collect_inputs(sorted(data.glob("*/color")))
     prediction = Predictor(Pano3D.from_pretrained(NAME), PredictOptions(progress=False)).predict(frames)

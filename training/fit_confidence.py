@@ -39,7 +39,7 @@ from pano3d.inference.inputs import collect_inputs
 from pano3d.inference.predictor import PredictOptions, Predictor
 from pano3d.model import Pano3D, read_provenance
 
-RIDGE_GRID = (0.1, 1.0, 10.0, 100.0, 1000.0)
+RIDGE_GRID = (0.1, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
 MIN_ERROR = 1e-4  # relative error floor before the log
 
 

@@ -1,7 +1,7 @@
 """Training curves of the embedded default model (docs/results.md) from the runs' `log.jsonl` files.
 
     python training/plot_curves.py training/synth_small_stage1/log.jsonl \
-        training/pano3d-synth-small/log.jsonl -o docs/images/training_curves.png
+        training/synth_small_stage2/log.jsonl -o docs/images/training_curves.png
 
 One panel per log: training losses (every logged step) and validation losses (the `eval` rows).
 Needs matplotlib (`pip install pano3d[train]`).

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import torch
 
-from pano3d.model import Pano3D
+from pano3d.model import Pano3D, read_provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 NAME = "pano3d-synth-small"
@@ -125,6 +125,9 @@ def main() -> None:
         "date": datetime.date.today().isoformat(),
         "weights_dtype": "bfloat16 (computed in float32)",
     }
+    fitted = read_provenance(folder).get("confidence_fit")
+    if fitted:  # training/fit_confidence.py's record (phase D)
+        provenance["confidence_fit"] = fitted
     out = ROOT / "src" / "pano3d" / "weights" / NAME
     if out.exists():
         shutil.rmtree(out)

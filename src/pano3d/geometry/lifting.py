@@ -3,7 +3,7 @@
 The online backbone predicts two pointmaps per frame: `points` in the reference camera's frame and
 `local_points` in the frame's own camera. A camera pose is the rigid fit of one onto the other
 (MUSt3R's `c2w`). A pixel whose global point disagrees with its own local point seen from that pose
-is an inconsistent prediction. The shipped `pano3d-synth-small` has one such pixel per 16x16 patch
+is an inconsistent prediction. The v1 `pano3d-synth-small` had one such pixel per 16x16 patch
 (row 2, column 10: rows `c * 256 + 42` of its linear head for the three global channels learnt a
 large output; the local channels and the confidence are ordinary there), which put points
 kilometres away. Any model can produce a few, so inference:
