@@ -37,7 +37,7 @@ def test_patch_order_is_the_heads_pixel_order(fitc):
     head = LinearPointmapHead(dim=8, patch_size=4)
     tokens = torch.randn(1, 3 * 2, 8)  # a 12 x 8 image: 3 x 2 tokens
     raw = head(tokens, (12, 8))[0, ..., 6].detach().numpy()
-    rows = slice(6 * 16, 7 * 16)
+    rows = head.confidence_rows
     expected = (tokens[0] @ head.proj.weight[rows].T + head.proj.bias[rows]).detach().numpy()
     np.testing.assert_allclose(fitc.to_patches(raw, 4), expected, rtol=1e-5, atol=1e-6)
 
@@ -60,8 +60,7 @@ def test_scene_samples_pair_each_view_with_its_own_tokens(fitc, assets):
     head = fitc.pointmap_head(model)
     predictor = Predictor(model, PredictOptions(precision="fp32", progress=False))
     tokens, errors, confidence = fitc.scene_samples(predictor, head, assets / "data" / "scene_0000")
-    p2 = head.patch_size**2
-    rows = slice(6 * p2, 7 * p2)
+    rows = head.confidence_rows
     raw = tokens @ head.proj.weight[rows].detach().numpy().T + head.proj.bias[rows].detach().numpy()
     np.testing.assert_allclose(1.0 + np.exp(raw), confidence, rtol=1e-4)
     assert errors.shape == confidence.shape and np.isfinite(errors).mean() > 0.5
@@ -84,8 +83,7 @@ def test_the_script_changes_only_the_confidence_rows(fitc, assets, tmp_path, mon
     before, after = Pano3D.from_pretrained(assets / "model"), Pano3D.from_pretrained(out)
     head = fitc.pointmap_head(after)
     fitc.check_only_confidence_rows_changed(after, head, before.state_dict())
-    p2 = head.patch_size**2
-    old = fitc.pointmap_head(before).proj.weight[6 * p2 : 7 * p2]
-    assert not torch.equal(head.proj.weight[6 * p2 : 7 * p2], old)
+    rows = head.confidence_rows
+    assert not torch.equal(head.proj.weight[rows], fitc.pointmap_head(before).proj.weight[rows])
     record = read_provenance(out)["confidence_fit"]
     assert record["scenes"] == 3 and str(record["ridge"]) in record["validation_auroc"]

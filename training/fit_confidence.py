@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pano3d.backbones.online.pointmap_head import LinearPointmapHead
+from pano3d.backbones.online.pointmap_head import LinearPointmapHead, postprocess_raw
 from pano3d.eval import protocols as P
 from pano3d.eval.confidence import confidence_ranking
 from pano3d.eval.dataset_io import list_scenes, prediction_from_arrays, read_scene
@@ -86,7 +86,7 @@ def scene_samples(predictor: Predictor, head: LinearPointmapHead, scene_dir: Pat
     errors = P.relative_point_errors(gt, points)
     confidence = np.asarray(pred.confidence, np.float32)
     all_tokens = torch.cat([t for t, _ in calls])
-    all_conf = (1.0 + torch.cat([r for _, r in calls])[..., 6].exp()).numpy()
+    all_conf = postprocess_raw(torch.cat([r for _, r in calls]))["conf"].numpy()
     if all_conf.shape[1:] != confidence.shape[1:]:
         raise SystemExit(f"{scene_dir}: head output {all_conf.shape[1:]} vs exported {confidence.shape[1:]}")
     tokens, errs, confs = [], [], []
@@ -135,8 +135,7 @@ def fit(tokens, errors, scene, grid=RIDGE_GRID) -> dict:
     scenes = np.unique(scene)
     if len(scenes) < 2:
         raise SystemExit("fitting needs at least 2 scenes (one to choose the ridge strength)")
-    split = scenes[int(np.ceil(len(scenes) * 0.75)) - (len(scenes) == 2) :]
-    held = np.isin(scene, split)
+    held = np.isin(scene, scenes[-max(1, len(scenes) // 4) :])
     y = targets(errors, scene)
     scores = {}
     for ridge in grid:
@@ -149,7 +148,7 @@ def fit(tokens, errors, scene, grid=RIDGE_GRID) -> dict:
 
 def check_only_confidence_rows_changed(model: Pano3D, head: LinearPointmapHead, before: dict) -> None:
     prefix = next(name for name, module in model.named_modules() if module is head) + ".proj."
-    rows = slice(6 * head.patch_size**2, 7 * head.patch_size**2)
+    rows = head.confidence_rows
     for key, value in model.state_dict().items():
         old = before[key]
         if key.startswith(prefix):

@@ -33,11 +33,16 @@ class LinearPointmapHead(nn.Module):
         p2 = self.patch_size**2
         self.set_confidence_rows(torch.zeros(p2, self.proj.in_features), torch.zeros(p2))
 
+    @property
+    def confidence_rows(self) -> slice:
+        """Rows of `proj` that output the confidence channel (channel 6 of pixel_shuffle)."""
+        return slice(6 * self.patch_size**2, 7 * self.patch_size**2)
+
     @torch.no_grad()
     def set_confidence_rows(self, weight: torch.Tensor, bias: torch.Tensor) -> None:
         """Replace the confidence channel: weight (p*p, D), bias (p*p); row dy*p + dx gives the raw
         confidence of pixel (dy, dx) inside each token's patch (C = 1 + e^raw)."""
-        rows = slice(6 * self.patch_size**2, 7 * self.patch_size**2)
+        rows = self.confidence_rows
         self.proj.weight[rows] = weight.to(self.proj.weight)
         self.proj.bias[rows] = bias.to(self.proj.bias)
 
