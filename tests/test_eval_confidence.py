@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pano3d.eval.confidence import FRACTIONS, aggregate_confidence, auroc, confidence_ranking
+from pano3d.eval.confidence import FRACTIONS, aggregate_confidence, auroc, average_ranks, confidence_ranking
 
 
 def test_auroc_equals_the_pairwise_count_with_ties():
@@ -53,3 +53,11 @@ def test_non_finite_points_are_dropped_and_large_inputs_subsampled():
     assert confidence_ranking(np.ones(5), np.ones(5)) is None
     big = confidence_ranking(np.arange(300_000.0), np.arange(300_000.0))
     assert big["points"] == 200_000
+
+
+def test_average_ranks_equal_scipy_rankdata():
+    from scipy.stats import rankdata
+
+    rng = np.random.default_rng(3)
+    for values in (rng.integers(0, 5, 200).astype(float), rng.normal(size=50), np.zeros(7), np.array([2.0])):
+        np.testing.assert_array_equal(average_ranks(values), rankdata(values))

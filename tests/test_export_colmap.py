@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
@@ -85,7 +86,8 @@ def test_tracks_observe_each_point_at_its_pixel_and_in_the_frames_that_see_it(tm
     _, images, points = _parse_model(sparse)
     for point_id, point in binary["points"].items():
         text = points[point_id - 1]
-        np.testing.assert_allclose(point["xyz"], [float(v) for v in text[1:4]], rtol=1e-6)
+        np.testing.assert_allclose(point["xyz"], [float(v) for v in text[1:4]], rtol=0, atol=5e-9)
+        assert float(text[7]) == pytest.approx(point["error"], abs=5e-9)
         track = [int(v) for v in text[8:]]
         assert track == point["track"].view(np.int32).reshape(-1).tolist()
         for image_id, index in point["track"].tolist():
@@ -96,8 +98,6 @@ def test_tracks_observe_each_point_at_its_pixel_and_in_the_frames_that_see_it(tm
 
 
 def test_pycolmap_reads_the_model_and_reports_its_reprojection_error(tmp_path):
-    import pytest
-
     pycolmap = pytest.importorskip("pycolmap", reason="pycolmap is in the dev extra")
     pred, model, sparse = _noisy_model(tmp_path)
     reconstruction = pycolmap.Reconstruction(str(sparse))

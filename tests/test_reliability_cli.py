@@ -81,7 +81,7 @@ def test_full_disk_during_predict_is_a_user_error_and_keeps_the_old_output(
     def full_disk(*args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(writer, "write_glb", full_disk)
+    monkeypatch.setattr(writer, "write_scene_glbs", full_disk)
     code, _, err = run_cli(predict_argv(env.images, out, env.model), capsys)
     assert_user_error(code, err, "space")
     assert snapshot(out) == before
@@ -271,7 +271,7 @@ def test_interrupt_during_save_keeps_the_previous_output(tmp_path, env, capsys, 
     def stop_mid_save(*args, **kwargs):
         raise interrupt("stopped while writing the GLB files")
 
-    monkeypatch.setattr(writer, "write_glb", stop_mid_save)  # after points.ply and predictions.npz
+    monkeypatch.setattr(writer, "write_scene_glbs", stop_mid_save)  # after points.ply and predictions.npz
     code, _, err = run_cli(predict_argv(other, out, env.model), capsys)
     assert code == (130 if interrupt is KeyboardInterrupt else 1)
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1

@@ -60,8 +60,10 @@ for seed in ${SEEDS:-0}; do
       [ -d "$run/checkpoints" ] && resume=(--resume)
       "$PANO3D" train "$CONFIG" "${resume[@]}" run_dir="$run" threads=1 "${seeded[@]}" "${overrides[@]}"
     fi
+    report="$OUT/$(basename "$run").json"
     # shellcheck disable=SC2086  # EVAL_ARGS is a list of words
-    "$PANO3D" eval --data "$HELDOUT" --model "$run/model" $EVAL_ARGS --quiet -o "$OUT/$(basename "$run").json"
+    [ -f "$report" ] && [ "$report" -nt "$run/model" ] ||
+      "$PANO3D" eval --data "$HELDOUT" --model "$run/model" $EVAL_ARGS --quiet -o "$report"
   done
 done
 # every finished row, scored with the same validation losses

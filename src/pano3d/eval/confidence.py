@@ -18,10 +18,23 @@ Per scene, for every predicted point with a finite GT point:
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import rankdata
 
 FRACTIONS = tuple(round(0.1 * i, 1) for i in range(10))
 MAX_POINTS = 200_000
+
+
+def average_ranks(values: np.ndarray) -> np.ndarray:
+    """(n,) -> (n,) ranks 1..n, ties sharing their mean rank (scipy.stats.rankdata's "average").
+
+    Written out because importing scipy.stats costs ~0.5 s of every `pano3d eval` / `demo` start.
+    """
+    order = np.argsort(values, kind="stable")
+    ordered = values[order]
+    starts = np.flatnonzero(np.concatenate([[True], ordered[1:] != ordered[:-1]]))
+    ends = np.append(starts[1:], len(values))
+    ranks = np.empty(len(values), np.float64)
+    ranks[order] = np.repeat((starts + ends + 1) / 2, ends - starts)
+    return ranks
 
 
 def _kept_means(errors_in_removal_order: np.ndarray) -> list[float]:
@@ -42,7 +55,7 @@ def auroc(scores: np.ndarray, positive: np.ndarray) -> float:
     n_neg = len(positive) - n_pos
     if n_pos == 0 or n_neg == 0:
         return float("nan")
-    ranks = rankdata(scores)
+    ranks = average_ranks(scores)
     return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 

@@ -19,6 +19,7 @@ from PIL import Image
 from pano3d.export.colmap_binary import ColmapModel, write_binary
 from pano3d.export.colmap_tracks import PIXEL_CENTRE, build_tracks
 from pano3d.export.pointcloud import PointCloud, valid_points
+from pano3d.export.text_numbers import TextColumn, format_rows
 from pano3d.prediction import Prediction
 
 
@@ -100,7 +101,10 @@ def colmap_model(prediction: Prediction, stems: list[str], cloud: PointCloud) ->
     )
 
 
-def _text_files(model: ColmapModel) -> dict[str, list[str]]:
+POINT_DECIMALS = 8  # points3D.txt X Y Z and ERROR, fixed-point (the .bin files keep full float64)
+
+
+def _text_files(model: ColmapModel) -> dict[str, bytes]:
     cameras = [
         "# Camera list with one line of data per camera:",
         "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
@@ -112,28 +116,57 @@ def _text_files(model: ColmapModel) -> dict[str, list[str]]:
         "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
         "#   POINTS2D[] as (X, Y, POINT3D_ID)",
     ]
+    header = ("\n".join(images) + "\n").encode()
     starts = model.image_blocks()
+    observations, offsets = format_rows(
+        [
+            TextColumn(model.obs_xy[:, 0], decimals=6),
+            TextColumn(model.obs_xy[:, 1], decimals=6),
+            TextColumn(model.obs_point + 1),
+        ],
+        ends_line=_last_of_runs(starts, len(model.obs_point)),
+    )
+    image_parts = [header]
     for i, name in enumerate(model.names):
         pose = " ".join(f"{v:.12g}" for v in (*model.qvec[i], *model.tvec[i]))
-        images.append(f"{i + 1} {pose} {i + 1} {name}")
-        block = slice(starts[i], starts[i + 1])
-        values = np.column_stack([model.obs_xy[block], model.obs_point[block] + 1]).ravel().tolist()
-        images.append(" ".join(["%.6f %.6f %d"] * (len(values) // 3)) % tuple(values))  # noqa: UP031
+        image_parts.append(f"{i + 1} {pose} {i + 1} {name}\n".encode())
+        image_parts.append(observations[offsets[starts[i]] : offsets[starts[i + 1]]] or b"\n")
     points = [
         "# 3D point list with one line of data per point:",
         "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
     ]
+    point_parts = [("\n".join(points) + "\n").encode()]
     by_point = np.argsort(model.obs_point, kind="stable")
-    track = np.column_stack([model.obs_image[by_point] + 1, model.point2d_index()[by_point]]).ravel()
-    bounds = 2 * np.searchsorted(model.obs_point[by_point], np.arange(len(model.xyz) + 1))
-    pairs = (" ".join(["%d"] * len(track)) % tuple(track.tolist())).split(" ")  # noqa: UP031
-    # one %-format call per line or per image: 3x faster than f-strings on 10^6 observations
-    bounds = bounds.tolist()
-    rows = zip(model.xyz.tolist(), model.rgb.tolist(), model.error.tolist(), bounds, bounds[1:])
-    for j, (xyz, rgb, error, lo, hi) in enumerate(rows, start=1):
-        head = "%d %.7g %.7g %.7g %d %d %d %.6g " % (j, *xyz, *rgb, error)  # noqa: UP031
-        points.append(head + " ".join(pairs[lo:hi]))
-    return {"cameras.txt": cameras, "images.txt": images, "points3D.txt": points}
+    bounds = np.searchsorted(model.obs_point[by_point], np.arange(len(model.xyz) + 1))
+    tracks, track_offsets = format_rows(
+        [TextColumn(model.obs_image[by_point] + 1), TextColumn(model.point2d_index()[by_point])],
+        ends_line=_last_of_runs(bounds, len(by_point)),
+    )
+    has_track = bounds[1:] > bounds[:-1]
+    heads, head_offsets = format_rows(
+        [TextColumn(np.arange(1, len(model.xyz) + 1))]
+        + [TextColumn(model.xyz[:, k], decimals=POINT_DECIMALS) for k in range(3)]
+        + [TextColumn(model.rgb[:, k]) for k in range(3)]
+        + [TextColumn(model.error, decimals=POINT_DECIMALS)],
+        ends_line=~has_track,
+    )
+    head_bounds, track_bounds = head_offsets.tolist(), track_offsets[bounds].tolist()
+    for j in range(len(model.xyz)):
+        point_parts.append(heads[head_bounds[j] : head_bounds[j + 1]])
+        point_parts.append(tracks[track_bounds[j] : track_bounds[j + 1]])
+    return {
+        "cameras.txt": ("\n".join(cameras) + "\n").encode(),
+        "images.txt": b"".join(image_parts),
+        "points3D.txt": b"".join(point_parts),
+    }
+
+
+def _last_of_runs(starts: np.ndarray, count: int) -> np.ndarray:
+    """(count,) bool: True at the last element of each run [starts[k], starts[k + 1])."""
+    last = np.zeros(count, bool)
+    ends = np.asarray(starts[1:]) - 1
+    last[ends[ends >= np.asarray(starts[:-1])]] = True
+    return last
 
 
 def write_colmap(prediction: Prediction, out_dir: Path, stems: list[str], cloud: PointCloud) -> ColmapModel:
@@ -145,7 +178,7 @@ def write_colmap(prediction: Prediction, out_dir: Path, stems: list[str], cloud:
     model = colmap_model(prediction, stems, cloud)
     for image, name in zip(prediction.images, model.names):
         Image.fromarray(image).save(images_dir / name)
-    for name, lines in _text_files(model).items():
-        (sparse / name).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    for name, text in _text_files(model).items():
+        (sparse / name).write_bytes(text)
     write_binary(model, sparse)
     return model

@@ -16,7 +16,7 @@ from pano3d.errors import UserError
 from pano3d.export.colmap import write_colmap
 from pano3d.export.colors import instance_colors, semantic_colors
 from pano3d.export.frustums import default_frustum_depth
-from pano3d.export.glb import write_glb
+from pano3d.export.glb import write_scene_glbs
 from pano3d.export.html_viewer import DEFAULT_MAX_POINTS, QueryRelevance, viewer_html
 from pano3d.export.label_images import write_label_images
 from pano3d.export.names import frame_file_stems
@@ -97,13 +97,20 @@ def _viewer_queries(
     return [QueryRelevance(text, values) for text, values in zip(options.query_texts, flat)]
 
 
-def viewer_page(prediction: Prediction, options: ExportOptions, relevance: np.ndarray | None = None) -> str:
+def viewer_page(
+    prediction: Prediction,
+    options: ExportOptions,
+    relevance: np.ndarray | None = None,
+    cloud: PointCloud | None = None,
+) -> str:
     """The viewer.html text for `prediction`, with one query mode per `options.query_texts`.
 
     relevance: (T, N, H, W) for those texts when already computed, else computed from
-    `options.query_text_embeddings`.
+    `options.query_text_embeddings`. cloud: `exported_point_cloud(prediction, options)` when the
+    caller already has it.
     """
-    small = subsample(exported_point_cloud(prediction, options), options.viewer_max_points, options.seed)
+    cloud = exported_point_cloud(prediction, options) if cloud is None else cloud
+    small = subsample(cloud, options.viewer_max_points, options.seed)
     return viewer_html(
         prediction, small, options.title, _viewer_queries(prediction, small, options, relevance)
     )
@@ -152,16 +159,16 @@ def write_outputs(prediction: Prediction, out_dir: str | Path, options: ExportOp
             small = subsample(cloud, options.glb_max_points, options.seed)
             depth = default_frustum_depth(small.xyz, prediction.camera_poses)
             size = prediction.images.shape[1:3]
-            for name, colors in (
-                ("scene_rgb.glb", small.rgb),
-                ("scene_semantic.glb", semantic_colors(small.semantic)),
-                ("scene_instance.glb", instance_colors(small.instance)),
-            ):
-                write_glb(
-                    tmp / name, small.xyz, colors, prediction.camera_poses, prediction.intrinsics, size, depth
-                )
+            colorings = {
+                "scene_rgb.glb": small.rgb,
+                "scene_semantic.glb": semantic_colors(small.semantic),
+                "scene_instance.glb": instance_colors(small.instance),
+            }
+            write_scene_glbs(
+                tmp, small.xyz, colorings, prediction.camera_poses, prediction.intrinsics, size, depth
+            )
         if options.colmap:
             write_colmap(prediction, tmp, stems, subsample(cloud, options.colmap_max_points, options.seed))
         if options.viewer:
-            (tmp / "viewer.html").write_text(viewer_page(prediction, options), encoding="utf-8")
+            (tmp / "viewer.html").write_text(viewer_page(prediction, options, cloud=cloud), encoding="utf-8")
     return out_dir
