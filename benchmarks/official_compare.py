@@ -20,7 +20,9 @@ plain `nn.Linear`, `onednn` = oneDNN dense weights, `numpy` = numpy's BLAS), sid
 `ours_fp32_<kernel>`; `pano3d predict` runs whichever its precision probe measures fastest.
 Runs are interleaved (official, ours fp32 per kernel, ours bf16, official, ...) so that a
 background load hits every side alike; each side reports min over `--repeats` of wall and CPU
-(process) time, and the load average is recorded before and after. The official code refuses
+(process) time, the official / ours wall ratio of every round and their median (`x round`: the
+VM's speed drifts by up to ~30 % between rounds, less within one), and the load average before and
+after. `--streams 1 2` adds each kernel in frame streams (`pano3d.runtime.streams`). The official code refuses
 bf16 without CUDA, so the bf16 ratio is against the official float32 run. Outputs: per output
 tensor, max |ours - official| / max|official| (`rel_err`) and ||ours - official|| / ||official||
 (`rel_err_norm`).
@@ -36,6 +38,7 @@ import contextlib
 import json
 import os
 import resource
+import statistics
 import sys
 import time
 from argparse import Namespace
@@ -165,30 +168,35 @@ def available_kernels(requested: list[str]) -> list[str]:
     return [k for k in requested if k in here]
 
 
-def compare(name: str, frames: int, size: int, repeats: int, bf16: bool, kernels: list[str]) -> dict:
+def compare(
+    name: str, frames: int, size: int, repeats: int, bf16: bool, kernels: list[str], streams: list[int]
+) -> dict:
     from pano3d.runtime.linear_modes import linear_mode
+    from pano3d.runtime.streams import frame_streams
 
     official, build_ours, call_ours, params = (setup_must3r if name == "must3r" else setup_pi3)(frames, size)
     ours = build_ours()
-    sides = {"official_fp32": (official, None, None)}
-    for kernel in kernels:
-        sides[f"ours_fp32_{kernel}"] = (lambda: call_ours(ours), None, kernel)
+    sides = {"official_fp32": (official, None, None, 1)}
+    for count in streams:
+        for kernel in kernels:
+            suffix = f"_streams{count}" if count > 1 else ""
+            sides[f"ours_fp32_{kernel}{suffix}"] = (lambda: call_ours(ours), None, kernel, count)
     if bf16:
-        sides["ours_bf16"] = (lambda: call_ours(ours), torch.bfloat16, "onednn")
+        sides["ours_bf16"] = (lambda: call_ours(ours), torch.bfloat16, "onednn", 1)
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in sides}
     outputs: dict[str, dict] = {}
     load_before = os.getloadavg()
     with torch.inference_mode():
         for _ in range(repeats):
-            for side, (fn, dtype, kernel) in sides.items():
+            for side, (fn, dtype, kernel, count) in sides.items():
                 ctx = torch.autocast("cpu", dtype=dtype) if dtype else torch.autocast("cpu", enabled=False)
                 linears = linear_mode(ours, kernel) if kernel else contextlib.nullcontext()
-                with ctx, linears:
+                with ctx, linears, frame_streams(count):
                     out, wall, cpu = _timed(fn)
                 outputs[side] = out
                 times[side].append((wall, cpu))
                 print(
-                    f"  {name} {side:<16} wall {wall:7.2f} s  cpu {cpu:7.2f} s  load {os.getloadavg()[0]:.2f}"
+                    f"  {name} {side:<25} wall {wall:7.2f} s  cpu {cpu:7.2f} s  load {os.getloadavg()[0]:.2f}"
                 )
     ref = outputs["official_fp32"]
     result = {
@@ -197,6 +205,7 @@ def compare(name: str, frames: int, size: int, repeats: int, bf16: bool, kernels
         "size": size,
         "params": params,
         "kernels": kernels,
+        "streams": streams,
         "repeats": repeats,
         "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
@@ -218,6 +227,10 @@ def compare(name: str, frames: int, size: int, repeats: int, bf16: bool, kernels
     for row in result["sides"].values():
         row["speedup_wall"] = base["min_wall_s"] / row["min_wall_s"]
         row["speedup_cpu"] = base["min_cpu_s"] / row["min_cpu_s"]
+        # official / ours within each round: the machine's speed drifts between rounds, less within one
+        rounds = [a / b for a, b in zip(base["wall_s"], row["wall_s"])]
+        row["speedup_wall_rounds"] = rounds
+        row["speedup_wall_median_round"] = statistics.median(rounds)
     return result
 
 
@@ -237,6 +250,10 @@ def main() -> None:
         help="float32 linear kernels of ours, one side each",
     )
     parser.add_argument(
+        "--streams", nargs="+", type=int, default=[1],
+        help="frame-stream counts of ours (pano3d.runtime.streams; 1 = off), one side per count and kernel",
+    )
+    parser.add_argument(
         "-o", "--output", default=None, help="default benchmarks/results/official_compare_<cpu kind>.json"
     )
     args = parser.parse_args()
@@ -252,17 +269,19 @@ def main() -> None:
     results = []
     for name in args.models:
         frames = args.must3r_frames if name == "must3r" else args.pi3_frames
-        results.append(compare(name, frames, args.size, args.repeats, bf16, available_kernels(args.kernels)))
+        kernels = available_kernels(args.kernels)
+        results.append(compare(name, frames, args.size, args.repeats, bf16, kernels, args.streams))
     print(
-        f"\n{'model':<8}{'side':<17}{'min wall s':>11}{'min cpu s':>10}{'frames/s':>9}"
-        f"{'x wall':>8}{'x cpu':>7}  max rel err vs official fp32"
+        f"\n{'model':<8}{'side':<26}{'min wall s':>11}{'min cpu s':>10}{'frames/s':>9}"
+        f"{'x wall':>8}{'x cpu':>7}{'x round':>8}  max rel err vs official fp32"
     )
     for r in results:
         for side, row in r["sides"].items():
             errs = ", ".join(f"{k} {v:.1e}" for k, v in row["rel_err_vs_official_fp32"].items())
             print(
-                f"{r['model']:<8}{side:<17}{row['min_wall_s']:>11.2f}{row['min_cpu_s']:>10.2f}"
-                f"{row['frames_per_s']:>9.2f}{row['speedup_wall']:>8.2f}{row['speedup_cpu']:>7.2f}  {errs}"
+                f"{r['model']:<8}{side:<26}{row['min_wall_s']:>11.2f}{row['min_cpu_s']:>10.2f}"
+                f"{row['frames_per_s']:>9.2f}{row['speedup_wall']:>8.2f}{row['speedup_cpu']:>7.2f}"
+                f"{row['speedup_wall_median_round']:>8.2f}  {errs}"
             )
         print(f"        load average before {r['load_average_before']} after {r['load_average_after']}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

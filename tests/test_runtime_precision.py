@@ -13,14 +13,15 @@ from pano3d.layers.transformer_block import TransformerBlock
 from pano3d.runtime import precision as precision_module
 from pano3d.runtime.linear_modes import int8_supported
 from pano3d.runtime.precision import (
-    ERROR_BOUNDS,
     ProbeResult,
     choose,
     cpu_candidates,
+    error_bound,
     measure,
     probe_bf16,
     resolve_precision,
 )
+from pano3d.runtime.streams import configured_streams
 from pano3d.runtime.workload import model_workload
 
 CPU = torch.device("cpu")
@@ -35,8 +36,7 @@ class TinyModel(nn.Module):
         self.tiny = nn.Linear(4, 4)  # < 2 % of the weights: left out of the probe
 
 
-def _running_candidate(model: nn.Module) -> str:
-    """Which candidate the probe is running now, read from the model's state."""
+def _running_kernel(model: nn.Module) -> str:
     if any(type(m).__name__ == "Linear" and "quantized" in type(m).__module__ for m in model.modules()):
         return "int8"
     if torch.is_autocast_enabled("cpu"):
@@ -44,6 +44,15 @@ def _running_candidate(model: nn.Module) -> str:
     if any(type(m) is BlasLinear for m in model.modules()):
         return "fp32+numpy"
     return "fp32+onednn" if any(type(m) is OneDNNLinear for m in model.modules()) else "fp32"
+
+
+def _running_candidate(model: nn.Module) -> str:
+    """Which candidate the probe is running now, read from the model's state and the stream setting."""
+    return _running_kernel(model) + ("+streams" if configured_streams() > 1 else "")
+
+
+ALL_CANDIDATES = ["fp32", "fp32+onednn", "fp32+numpy", "int8", "bf16"]
+ALL_CANDIDATES += [c + "+streams" for c in ALL_CANDIDATES]
 
 
 class FakeTimer:
@@ -64,9 +73,7 @@ def _all_candidates(monkeypatch) -> None:
     monkeypatch.setattr(
         precision_module,
         "cpu_candidates",
-        lambda requested, train: (
-            ["fp32", "fp32+onednn", "fp32+numpy", "int8", "bf16"] if requested == "auto" else ["fp32"]
-        ),
+        lambda requested, train: ALL_CANDIDATES if requested == "auto" else ["fp32"],
     )
 
 
@@ -77,7 +84,7 @@ def test_auto_never_picks_a_candidate_its_probe_measured_slower(seed, monkeypatc
     _all_candidates(monkeypatch)
     rng = random.Random(seed)
     model = TinyModel().eval()
-    cost = {c: rng.choice([0.5, 1.0, 2.0, 4.0, 8.0]) + rng.random() * 0.1 for c in ERROR_BOUNDS}
+    cost = {c: rng.choice([0.5, 1.0, 2.0, 4.0, 8.0]) + rng.random() * 0.1 for c in ALL_CANDIDATES}
     timer = FakeTimer(model, cost)
     chosen = resolve_precision(
         "auto", CPU, model=model, workload=model_workload(model, (4, 4), 2), timer=timer
@@ -86,12 +93,14 @@ def test_auto_never_picks_a_candidate_its_probe_measured_slower(seed, monkeypatc
     picked = {"fp32": "fp32", "bf16": "bf16", "int8": "int8"}[chosen.name]
     if chosen.name == "fp32" and chosen.linears != "mkl":
         picked = f"fp32+{chosen.linears}"
+    if chosen.streams > 1:
+        picked += "+streams"
     # nothing within its bound measured faster than the pick
     errors = measure(model, model_workload(model, (4, 4), 2), list(cost), timer=FakeTimer(model, cost)).errors
     for name, value in seconds.items():
-        if errors[name] <= ERROR_BOUNDS[name]:
+        if errors[name] <= error_bound(name):
             assert seconds[picked] <= value, (picked, name, seconds)
-    assert min(cost, key=lambda c: cost[c] if errors[c] <= ERROR_BOUNDS[c] else 1e9) == picked
+    assert min(cost, key=lambda c: cost[c] if errors[c] <= error_bound(c) else 1e9) == picked
     assert "probe" in chosen.notes[0] and f"{seconds[picked]:.3f} s" in chosen.notes[0]
 
 
@@ -126,14 +135,34 @@ def test_choice_respects_error_bounds():
 def test_fp32_kernels_and_int8_are_close_to_the_reference():
     model = TinyModel().eval()
     workload = model_workload(model, (4, 4), 2)
-    candidates = [c for c in cpu_candidates("auto", train=False) if c != "bf16"]
+    candidates = [c for c in cpu_candidates("auto", train=False) if not c.startswith("bf16")]
     result = measure(model, workload, candidates)
     assert result.errors["fp32"] == 0.0
-    for kernel in ("fp32+onednn", "fp32+numpy"):
+    for kernel in ("fp32+onednn", "fp32+numpy", "fp32+streams", "fp32+numpy+streams"):
         if kernel in result.errors:
             assert result.errors[kernel] <= 1e-5
-    if "int8" in result.errors:
-        assert 0 < result.errors["int8"] <= 0.1
+    for name in ("int8", "int8+streams"):
+        if name in result.errors:
+            assert 0 < result.errors[name] <= 0.1
+
+
+def test_frame_stream_variants_only_with_several_threads(monkeypatch):
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 1)
+    assert not any(c.endswith("+streams") for c in cpu_candidates("auto", train=False))
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    names = cpu_candidates("fp32", train=False)
+    assert "fp32+streams" in names and names[0] == "fp32"  # the unsplit reference stays first
+    assert cpu_candidates("auto", train=True) in (["fp32"], ["fp32", "bf16"])  # training: never
+    model = TinyModel().eval()
+    cost = {c: (1.0 if c == "fp32+streams" else 2.0) for c in ALL_CANDIDATES}
+    chosen = resolve_precision(
+        "fp32", CPU, model=model, workload=model_workload(model, (4, 4), 2), timer=FakeTimer(model, cost)
+    )
+    assert (chosen.name, chosen.linears, chosen.streams) == ("fp32", "mkl", 2)
+    assert "2 frame streams" in chosen.notes[0]
+    with chosen.applied(model):
+        assert configured_streams() == 2
+    assert configured_streams() == 1
 
 
 def test_probe_leaves_the_model_unchanged():

@@ -182,3 +182,15 @@ def blas_threads(threads: int | None = None) -> Iterator[None]:
         _workers, _pool = saved
         if pool is not None:
             pool.shutdown(wait=True)
+
+
+@contextlib.contextmanager
+def single_worker() -> Iterator[None]:
+    """Inside the block every `BlasLinear` GEMM runs whole on its calling thread (for callers that
+    already run several threads of work, `pano3d.runtime.streams`)."""
+    global _workers
+    saved, _workers = _workers, 1
+    try:
+        yield
+    finally:
+        _workers = saved

@@ -38,11 +38,12 @@ from pano3d.errors import UserError
 from pano3d.layers.blas_linear import blas_label
 from pano3d.runtime import probe_cache
 from pano3d.runtime.linear_modes import float32_kernels, int8_supported, linear_mode
+from pano3d.runtime.streams import frame_streams
 from pano3d.runtime.workload import Workload, default_grid, item_runner, model_workload
 from pano3d.utils.machine import cpu_model_and_flags
 
 REQUESTS = ("auto", "fp32", "bf16", "int8")
-PROBE_VERSION = 2
+PROBE_VERSION = 3  # 3: candidates with frame streams
 # Largest probe error each candidate may have and still be chosen by `auto` (docs/performance.md):
 # fp32 kernels must compute the same function; bf16 measured 3e-3 to 8e-3 per block; int8 is held
 # to the error that left the demo segmentation and depth unchanged (benchmarks/int8_accuracy.py).
@@ -56,9 +57,28 @@ LABELS = {
 }
 
 
+# a candidate's variant that splits the frames of a call over frame streams (`pano3d.runtime.streams`)
+STREAMS = "+streams"
+
+
+def base_name(name: str) -> str:
+    """The candidate without its frame-streams variant suffix."""
+    return name.removesuffix(STREAMS)
+
+
+def uses_streams(name: str) -> bool:
+    return name.endswith(STREAMS)
+
+
+def error_bound(name: str) -> float:
+    return ERROR_BOUNDS[base_name(name)]
+
+
 def label(name: str) -> str:
     """A candidate's name for notes; numpy's BLAS is named with its library and kernel set."""
-    return f"fp32 ({blas_label()} linears)" if name == "fp32+numpy" else LABELS[name]
+    base = base_name(name)
+    text = f"fp32 ({blas_label()} linears)" if base == "fp32+numpy" else LABELS[base]
+    return text + (f", {torch.get_num_threads()} frame streams" if uses_streams(name) else "")
 
 
 # the linear mode (`pano3d.runtime.linear_modes`) each candidate runs its linears in
@@ -74,6 +94,7 @@ class Precision:
     device_type: str
     dtype: torch.dtype | None
     linears: str = "mkl"
+    streams: int = 1  # frame streams of CPU inference (`pano3d.runtime.streams`); 1 = off
     notes: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
 
@@ -94,7 +115,8 @@ class Precision:
         if self.device_type != "cpu":
             yield
             return
-        with linear_mode(model, self.linears, prepack=self.dtype is torch.bfloat16):
+        prepack = self.dtype is torch.bfloat16
+        with linear_mode(model, self.linears, prepack=prepack), frame_streams(self.streams):
             yield
 
 
@@ -113,7 +135,9 @@ def probe_bf16(device: torch.device) -> bool:
 
 
 def _from_name(name: str, device: torch.device) -> Precision:
-    return Precision(device.type, torch.bfloat16 if name == "bf16" else None, LINEARS[name])
+    base = base_name(name)
+    streams = torch.get_num_threads() if uses_streams(name) else 1
+    return Precision(device.type, torch.bfloat16 if base == "bf16" else None, LINEARS[base], streams)
 
 
 def cpu_candidates(requested: str, train: bool) -> list[str]:
@@ -127,6 +151,8 @@ def cpu_candidates(requested: str, train: bool) -> list[str]:
         names.append("int8")
     if requested == "auto" and probe_bf16(torch.device("cpu")):
         names.append("bf16")
+    if torch.get_num_threads() > 1:  # each one also with the frames of a call split over streams
+        names += [name + STREAMS for name in names]
     return names
 
 
@@ -146,8 +172,8 @@ class ProbeResult:
 
 @contextlib.contextmanager
 def _candidate(model: nn.Module, name: str, train: bool) -> Iterator[None]:
-    mode = "mkl" if train else LINEARS[name]
-    dtype = torch.bfloat16 if name == "bf16" else None
+    mode = "mkl" if train else LINEARS[base_name(name)]
+    dtype = torch.bfloat16 if base_name(name) == "bf16" else None
     with linear_mode(model, mode, prepack=dtype is not None and not train):
         grad = torch.enable_grad() if train else torch.inference_mode()
         with grad, torch.autocast("cpu", dtype=dtype or torch.float32, enabled=dtype is not None):
@@ -182,9 +208,10 @@ def measure(
         for name in candidates:
             total, error = 0.0, 0.0
             best = min(seconds.values(), default=float("inf"))
-            with _candidate(model, name, train):
+            streams = torch.get_num_threads() if uses_streams(name) else 1
+            with _candidate(model, name, train), frame_streams(streams):
                 for index, item in enumerate(workload.items):
-                    run = item_runner(model, item, workload)
+                    run = item_runner(model, item, workload, streams)
                     times = []
                     for _ in range(1 + repeats):
                         elapsed, out = _one_call(run, train, timer)
@@ -207,7 +234,7 @@ def measure(
 
 def choose(result: ProbeResult, candidates: list[str]) -> str:
     """The fastest candidate within its error bound (ties: the earlier one); the first otherwise."""
-    eligible = [c for c in candidates if c in result.seconds and result.errors[c] <= ERROR_BOUNDS[c]]
+    eligible = [c for c in candidates if c in result.seconds and result.errors[c] <= error_bound(c)]
     if not eligible:
         return candidates[0]
     return min(eligible, key=lambda c: (result.seconds[c], candidates.index(c)))
@@ -258,7 +285,7 @@ def describe(result: ProbeResult, candidates: list[str], chosen: str, requested:
     parts = []
     for name in candidates:
         sign = "≥ " if name in result.stopped else ""
-        bound = ERROR_BOUNDS[name]
+        bound = error_bound(name)
         mark = (
             "" if result.errors[name] <= bound else f", error {result.errors[name]:.1e} > bound {bound:.0e}"
         )

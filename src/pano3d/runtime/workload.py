@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from pano3d.layers.attention import SelfAttention
+from pano3d.runtime.streams import run_streams, split_evenly
 
 
 def is_block(module: nn.Module) -> bool:
@@ -107,24 +108,37 @@ def grid_positions(grid: tuple[int, int], batch: int) -> torch.Tensor:
     return torch.stack((y.flatten(), x.flatten()), dim=-1)[None].expand(batch, -1, -1)
 
 
-def item_runner(model: nn.Module, item: WorkItem, workload: Workload) -> Callable[[], torch.Tensor]:
+def item_runner(
+    model: nn.Module, item: WorkItem, workload: Workload, streams: int = 1
+) -> Callable[[], torch.Tensor]:
     """A call running `item` (looked up in `model` now, so after any module swap) on fixed inputs;
-    it returns the item's contribution (the residual delta of a block, the output of a linear)."""
+    it returns the item's contribution (the residual delta of a block, the output of a linear).
+    With `streams` > 1 the call's frames are split over that many frame streams."""
+    run = _item_call(model, item, workload)
+    if streams < 2 or workload.batch < 2:
+        return run
+    parts = split_evenly(workload.batch, streams)
+    return lambda: torch.cat(run_streams(run, parts))
+
+
+def _item_call(model: nn.Module, item: WorkItem, workload: Workload) -> Callable[..., torch.Tensor]:
+    """run(frames=slice(None)) -> the item's contribution for those frames of the workload."""
     module = model.get_submodule(item.path)
     generator = torch.Generator().manual_seed(0)
     param = next(module.parameters(), None)
     device = param.device if param is not None else torch.device("cpu")
     if item.kind == "linear":
         in_features = item.signature[0]
-        x = torch.randn(workload.batch * workload.tokens, in_features, generator=generator).to(device)
-        return lambda: module(x)
+        x = torch.randn(workload.batch, workload.tokens, in_features, generator=generator).to(device)
+        return lambda frames=slice(None): module(x[frames]).flatten(0, 1)
     dim = item.signature[0]
     x = torch.randn(workload.batch, workload.tokens, dim, generator=generator).to(device)
     pos = grid_positions(workload.grid, workload.batch).to(device)
 
-    def run() -> torch.Tensor:
-        y = x + module.attn(module.norm1(x), pos)
-        return (y + module.mlp(module.norm2(y))) - x
+    def run(frames: slice = slice(None)) -> torch.Tensor:
+        xs = x[frames]
+        y = xs + module.attn(module.norm1(xs), pos[frames])
+        return (y + module.mlp(module.norm2(y))) - xs
 
     return run
 

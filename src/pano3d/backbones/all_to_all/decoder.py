@@ -10,11 +10,14 @@ The subclass of `nn.ModuleList` keeps the official key names `decoder.{i}.*`.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from torch import nn
 
 from pano3d.layers.rope2d_positions import PositionsRoPE2D, RoPE2DPositions
 from pano3d.layers.transformer_block import TransformerBlock, run_block
+from pano3d.runtime.streams import in_frame_streams
 
 
 def patch_positions(grid_h: int, grid_w: int, num_special: int, device: torch.device) -> torch.Tensor:
@@ -56,7 +59,11 @@ class AlternatingDecoder(nn.ModuleList):
         checkpointed = self.gradient_checkpointing and self.training
         for index, block in enumerate(self):
             if index % 2 == 0:
-                hidden = run_block(block, hidden.reshape(B * N, T, D), frame_layout_pos, checkpointed)
+                frames = hidden.reshape(B * N, T, D)
+                if checkpointed:
+                    hidden = run_block(block, frames, frame_layout_pos, checkpointed)
+                else:
+                    hidden = in_frame_streams(functools.partial(block, pos=frame_layout_pos), frames)
             else:
                 hidden = run_block(block, hidden.reshape(B, N * T, D), global_layout_pos, checkpointed)
             if index >= len(self) - 2:

@@ -22,6 +22,7 @@ from pano3d.backbones.all_to_all.dinov2 import DinoV2Encoder
 from pano3d.backbones.all_to_all.point_camera_heads import CameraHead, HeadDecoder, LinearPts3d
 from pano3d.backbones.base import GeometryOutput
 from pano3d.layers.rope2d_positions import PositionsRoPE2D, RoPE2DPositions
+from pano3d.runtime.streams import in_frame_streams, run_streams, split_evenly, stream_count
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -117,7 +118,7 @@ class AllToAllBackbone(nn.Module):
         """images (B, N, 3, H, W) in [0, 1] -> encoder patch tokens (B, N, h*w, D_enc)."""
         B, N, _, H, W = images.shape
         normalised = (images - self.image_mean) / self.image_std
-        tokens = self.encoder(normalised.reshape(B * N, 3, H, W))
+        tokens = in_frame_streams(self.encoder, normalised.reshape(B * N, 3, H, W))
         return tokens.reshape(B, N, tokens.shape[1], tokens.shape[2])
 
     def decode(self, enc_tokens: torch.Tensor, grid: tuple[int, int]) -> HeadInputs:
@@ -137,7 +138,17 @@ class AllToAllBackbone(nn.Module):
         local_points (B*N, H, W, 3), conf (B*N, H, W, 1) logits, camera_poses (B*N, 4, 4).
         The head decoders follow the ambient autocast; the final heads run with autocast off, in
         the dtype of their weights (fp32 unless the whole model was cast to a lower precision).
+        Frames are independent here, so they may run in frame streams (`pano3d.runtime.streams`).
         """
+        frames = inputs.hidden.shape[0]
+        streams = stream_count(frames, inputs.hidden.device)
+        if streams > 1:
+            parts = [
+                HeadInputs(inputs.hidden[s], inputs.pos[s], inputs.frame_positions)
+                for s in split_evenly(frames, streams)
+            ]
+            outputs = run_streams(lambda part: self.run_heads(part, grid), parts)
+            return {key: torch.cat([out[key] for out in outputs]) for key in outputs[0]}
         r = self.num_registers
         head_dtype = self.point_head.proj.weight.dtype
         point_hidden = self.point_decoder(inputs.hidden, inputs.frame_positions)[:, r:]

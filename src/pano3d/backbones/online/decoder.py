@@ -24,18 +24,20 @@ mathematically identical, and the memory is never copied per view.
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pano3d.backbones.online.decoder_io import DecoderGroup, DecoderOutput, concat_views, split_views
 from pano3d.backbones.online.memory import Memory, MemoryAppend
 from pano3d.backbones.online.pointmap_head import LinearPointmapHead
+from pano3d.backbones.online.view_streams import ViewChunks, merge_renders, select_views
 from pano3d.layers.attention import SelfAttention
 from pano3d.layers.mlp import Mlp
 from pano3d.layers.precision import float_stream
 from pano3d.layers.rope2d import RoPE2D
+from pano3d.runtime.streams import run_streams, split_evenly, stream_count
 
 NORM_EPS = 1e-6
 FEEDBACK_NORM_EPS = 1e-5  # the official feedback_norm is a plain nn.LayerNorm
@@ -119,23 +121,11 @@ class MemoryDecoderBlock(nn.Module):
     ) -> list[torch.Tensor]:
         """views[g] (B*n_g, N_g, D), pos[g] (B*n_g, N_g, 2) -> updated views."""
         views = [x + self.attn(self.norm1(x), p) for x, p in zip(views, pos)]
-        query = _concat_views([self.norm2(x) for x in views], batch_size)
+        query = concat_views([self.norm2(x) for x in views], batch_size)
         key, value = self.memory_keys_values(stored_memory)
         cross = self.cross_attn(query, key, value, attn_mask)
-        views = [x + c for x, c in zip(views, _split_views(cross, views, batch_size))]
+        views = [x + c for x, c in zip(views, split_views(cross, views, batch_size))]
         return [x + self.mlp(self.norm3(x)) for x in views]
-
-
-def _concat_views(views: list[torch.Tensor], batch_size: int) -> torch.Tensor:
-    """[(B*n_g, N_g, D)] -> (B, sum n_g N_g, D) in group / view / token order."""
-    flat = [x.reshape(batch_size, -1, x.shape[-1]) for x in views]
-    return flat[0] if len(flat) == 1 else torch.cat(flat, dim=1)
-
-
-def _split_views(joint: torch.Tensor, like: list[torch.Tensor], batch_size: int) -> list[torch.Tensor]:
-    sizes = [x.shape[0] // batch_size * x.shape[1] for x in like]
-    parts = joint.split(sizes, dim=1) if len(like) > 1 else (joint,)
-    return [p.reshape(x.shape) for p, x in zip(parts, like)]
 
 
 def _view_of_each_token(groups: list[DecoderGroup], device) -> torch.Tensor:
@@ -153,37 +143,6 @@ def _not_own_tokens_mask(view_of_token: torch.Tensor, num_memory_tokens: int) ->
     """(Nq, Nm + Nq) bool: every query may attend the old memory and the other views' new tokens."""
     old = torch.ones(len(view_of_token), num_memory_tokens, dtype=torch.bool, device=view_of_token.device)
     return torch.cat((old, view_of_token[:, None] != view_of_token[None, :]), dim=1)
-
-
-@dataclass
-class DecoderGroup:
-    """One group of views sharing an image size.
-
-    tokens: (B, n, N, D_enc) encoder tokens; pos: (B, n, N, 2) int64 (y, x); image_size: (H, W).
-    """
-
-    tokens: torch.Tensor
-    pos: torch.Tensor
-    image_size: tuple[int, int]
-
-
-@dataclass
-class DecoderOutput:
-    """memory: the memory after the call (the input memory for render).
-    raw: per group (B, n, H, W, 7) fp32 head output.
-    features: per group [encoder tokens (B, n, N, D_enc), ..., final tokens after norm_dec
-              (B, n, N, D)]; with `return_all_features` the outputs of every block are in between
-              (the official `return_feats` list), otherwise only the two ends.
-    new_tokens: update / replay only: the stored form (B, n_total*N, D_mem) per layer of the new
-              views (feedback applied), and new_token_views (n_total*N,) the view index (0-based in
-              call order) of each of those tokens.
-    """
-
-    memory: Memory
-    raw: list[torch.Tensor]
-    features: list[list[torch.Tensor]]
-    new_tokens: list[torch.Tensor] | None = None
-    new_token_views: torch.Tensor | None = None
 
 
 class MemoryDecoder(nn.Module):
@@ -287,12 +246,19 @@ class MemoryDecoder(nn.Module):
             raise ValueError("render needs a memory; call update first")
         if render and replay:
             raise ValueError("render and replay are exclusive")
+        num_views = sum(g.tokens.shape[1] for g in groups)
+        streams = stream_count(num_views, groups[0].tokens.device) if render else 1
+        if streams > 1:  # rendered views never see each other: whole decoder passes side by side
+            parts = [select_views(groups, s) for s in split_evenly(num_views, streams)]
+            outputs = run_streams(
+                lambda part: self([grp for _, grp in part], memory, True, return_all_features), parts
+            )
+            return merge_renders(outputs, parts, len(groups), memory)
         B = groups[0].tokens.shape[0]
         initialising = memory is None
         views = self._project(groups, initialising)
         pos = [g.pos.reshape(-1, *g.pos.shape[2:]) for g in groups]
         sizes = [g.tokens.shape[1] * g.tokens.shape[2] for g in groups]
-        num_views = sum(g.tokens.shape[1] for g in groups)
         if memory is None:
             memory = self.empty_memory(B, device=views[0].device, dtype=views[0].dtype)
         keep_all = [[g.tokens] for g in groups] if return_all_features else None
@@ -307,9 +273,18 @@ class MemoryDecoder(nn.Module):
             staging = MemoryAppend(memory, sum(sizes), in_place=self._in_place_allowed(groups))
             new_layer_inputs = []
 
+        chunks = None
+        if update and keep_all is None:
+            streams = stream_count(num_views, views[0].device)
+            if streams > 1:
+                chunks = ViewChunks(groups, split_evenly(num_views, streams))
         for index, block in enumerate(self.blocks_dec):
+            if chunks is not None:  # per layer: memory rows of every view, then each view's update
+                views, layer_input = chunks.update_layer(block, views, pos, attn_mask, B, staging, index)
+                new_layer_inputs.append(layer_input)
+                continue
             if update:
-                layer_input = _concat_views(views, B)
+                layer_input = concat_views(views, B)
                 new_layer_inputs.append(layer_input)
                 stored = staging.keys(index, block.prepare_memory(layer_input))
             else:
