@@ -76,10 +76,11 @@ def tiny_backbone():
     return OnlineBackbone(online_preset("tiny")).eval()
 
 
-def test_online_backbone_in_streams_equals_the_plain_run(tiny_backbone):
+@pytest.mark.parametrize("batch", [1, 2])
+def test_online_backbone_in_streams_equals_the_plain_run(tiny_backbone, batch):
     """Encoder frames and rendered views split over streams: same tokens, memory and pointmaps."""
     model = tiny_backbone
-    images = torch.rand(1, 5, 3, 64, 64, generator=torch.Generator().manual_seed(1))
+    images = torch.rand(batch, 5, 3, 64, 64, generator=torch.Generator().manual_seed(1))
 
     def run():
         enc = model.encode(images)
