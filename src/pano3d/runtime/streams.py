@@ -2,12 +2,12 @@
 
 Torch parallelises each op over its threads (intra-op), which costs a fork-join per op and runs
 small element-wise ops and short GEMMs at a fraction of the cores' speed. Where a model's work
-splits into independent parts (the frames of a ViT encoder, the views of a render pass), running
-each part as a whole on its own thread, with torch at one thread there, removes those joins:
-on the AVX2-only EPYC, idle, 2 cores, four ViT-L blocks on 10 x 196 tokens took 1.54-2.05 s
-that way with numpy-BLAS linears against 1.91-2.60 s for one call on 2 torch threads (MKL)
-(docs/performance.md §9h). Other CPUs may rank them differently, so a run uses streams only
-where it is asked to (`--streams`) or where the precision probe measured them faster.
+splits into independent parts (the frames of a ViT encoder, the views of a render pass), each
+part can instead run as a whole on its own thread, with torch at one thread there. Whether that
+is faster depends on the machine and the model (docs/performance.md §9h: on the AVX2-only EPYC
+1.03-1.41x faster for the MUSt3R-size sequence when the VM was slow, within +-5 % when it was
+fast, slower on the small demo model), so a run uses streams only where the precision probe
+measured them faster (`pano3d.runtime.precision`) or where code asks for them (`frame_streams`).
 
 Model code asks `stream_count(items, device)` how many streams to use for `items` independent
 parts (1 = run as usual) and runs them with `run_streams(fn, chunks)`. Streams are on inside
