@@ -48,3 +48,17 @@ def test_pool_scenes_equal_pano3d_synth_scenes(tmp_path):
     synth = SceneFolder(tmp_path / "synth" / "scene_0000").read([0, 1, 2])
     assert torch.equal(pooled["images"], synth["images"])
     assert torch.equal(pooled["semantic"], synth["semantic"])
+
+
+def test_order_seed_redraws_which_scene_each_item_reads_and_zero_keeps_the_original(tmp_path):
+    import numpy as np
+
+    base = SynthPoolConfig(root=str(tmp_path / "pool"), initial_scenes=50, scenes_per_item=0.0, window=50)
+    original = PoolDataset(base)
+    # order_seed 0 is the draw every earlier run made (exact resume of old run folders)
+    expected = [int(np.random.default_rng([base.seed, 0, k, 3]).integers(0, 50)) for k in range(40)]
+    assert [original.scene_index(k) for k in range(40)] == expected
+    replicate = PoolDataset(SynthPoolConfig(**{**base.__dict__, "order_seed": 1}))
+    redrawn = [replicate.scene_index(k) for k in range(40)]
+    assert redrawn != expected and all(0 <= i < 50 for i in redrawn)
+    assert redrawn == [replicate.scene_index(k) for k in range(40)]  # still a function of the item

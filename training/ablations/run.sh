@@ -54,7 +54,10 @@ for seed in ${SEEDS:-0}; do
     run=$(run_folder "$row" "$seed")
     mapfile -t overrides < <(row_overrides "$row")
     seeded=()
-    [ -n "${SEEDS:-}" ] && seeded=("seed=$seed")
+    # a replicate changes every random stream of the run, not only the init: frames, crops and jitter,
+    # the scene order of the pool, and the per-step generator (two-phase views, loss points)
+    [ -n "${SEEDS:-}" ] && seeded=("seed=$seed" "task.options.sampler.seed=$seed" "task.options.transform.seed=$seed"
+      "task.options.data_seed_offset=$seed" "task.options.pool.order_seed=$seed")
     if [ ! -d "$run/model" ]; then
       resume=()
       [ -d "$run/checkpoints" ] && resume=(--resume)

@@ -25,9 +25,10 @@ class SequenceSamplerConfig:
     seed: int = 0
 
 
-def sampler_rng(seed: int, epoch: int, index: int, stream: int = 0) -> np.random.Generator:
-    """Independent generator per (seed, epoch, index, stream)."""
-    return np.random.default_rng([int(seed), int(epoch), int(index), int(stream)])
+def sampler_rng(seed: int, epoch: int, index: int, stream: int = 0, salt: int = 0) -> np.random.Generator:
+    """Independent generator per (seed, epoch, index, stream[, salt]); salt 0 is the original stream."""
+    entropy = [int(seed), int(epoch), int(index), int(stream)]
+    return np.random.default_rng(entropy + [int(salt)] if salt else entropy)
 
 
 def sample_sequence(

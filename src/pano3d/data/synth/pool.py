@@ -37,10 +37,12 @@ class SynthPoolConfig:
     """root: pool folder; seed: base seed of scene i (`scene_seed(seed, i)`); frames / size
     (width, height): of each rendered scene; initial_scenes: scenes available from item 0;
     scenes_per_item: pool growth per training item; window: items draw from the newest `window`
-    scenes; max_scenes: the pool stops growing there."""
+    scenes; max_scenes: the pool stops growing there; order_seed: another draw of which scene each
+    item reads, over the same scenes (0: the original order)."""
 
     root: str = "data/synth_pool"
     seed: int = 10_000_019
+    order_seed: int = 0  # which scene each item reads (not the scenes themselves): a run's replicate
     frames: int = 16
     size: tuple[int, int] = (224, 168)
     initial_scenes: int = 32
@@ -117,7 +119,8 @@ class PoolDataset(torch.utils.data.Dataset):
         item = self.epoch * POOL_EPOCH_ITEMS + item
         available = self.pool.config.available(item)
         low = max(0, available - self.pool.config.window)
-        return int(sampler_rng(self.pool.config.seed, self.epoch, item, stream=3).integers(low, available))
+        rng = sampler_rng(self.pool.config.seed, self.epoch, item, stream=3, salt=self.pool.config.order_seed)
+        return int(rng.integers(low, available))
 
     def __getitem__(self, item: int) -> dict:
         if not 0 <= item < len(self):
