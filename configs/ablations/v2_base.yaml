@@ -1,7 +1,9 @@
 # Table-3 ablations at the recipe-v2 budget (issue 14 item 6; docs/results.md, "Ablations, recipe v2").
 # Every row starts from phase B's weights (training/synth_v2/phase_b) and trains 200 steps of phase C
 # (this file: phase_c_joint.yaml with 200 steps, a 40-step warm-up and no mid-run validation);
-# training/ablations/run.sh passes each row's overrides and the seed on top:
+# training/ablations/run.sh passes each row's overrides and the seed on top. The replicate seeds below
+# (0 here) are what a seed changes besides the init: frames, crops / jitter, scene order, the
+# per-step generator of the two-phase views and loss points.
 #   CONFIG=configs/ablations/v2_base.yaml SEEDS="0 1" RUNS=runs/ablations_v2 OUT=training/ablations/v2 \
 #     HELDOUT=data/synth_final_heldout bash training/ablations/run.sh
 run_dir: runs/ablations_v2/joint
@@ -15,6 +17,7 @@ task:
   name: pano3d
   options:
     stage: joint
+    data_seed_offset: 0
     model: small
     init_from: training/synth_v2/phase_b
     init_head: matching
@@ -34,9 +37,11 @@ task:
       initial_scenes: 2000
       scenes_per_item: 0.25
       window: 4096
+      order_seed: 0
     val_data: {root: data/synth_val_v2, scenes: 4, frames: 16, size: [192, 144], seed: 1000003}
-    sampler: {num_frames: 8, subsample: 1, min_stride: 1, max_stride: 2}
+    sampler: {num_frames: 8, subsample: 1, min_stride: 1, max_stride: 2, seed: 0}
     transform:
+      seed: 0
       size: [192, 144]
       crop: random
       zoom: [1.0, 1.25]
