@@ -5,7 +5,8 @@ configs/ablations/base.yaml).
     python training/ablations/val_losses.py runs/ablations/joint runs/ablations/gamma_1 ... -o OUT.json
 
 At a small training budget the masks of every row are still weak (held-out IoU near zero), while the
-validation losses already separate the rows; docs/results.md reports both.
+validation losses already separate the rows; docs/results.md reports both. Rows already in OUT.json
+whose model is older than that file are not scored again.
 """
 
 from __future__ import annotations
@@ -31,8 +32,14 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=BASE, help="the rows' training config")
     args = parser.parse_args()
     torch.manual_seed(0)
-    results = {}
+    results, earlier = {}, {}
+    if args.output.is_file():  # rows scored before, whose model has not changed since, are kept
+        earlier = json.loads(args.output.read_text())
     for run in args.runs:
+        model_time = max(p.stat().st_mtime for p in (run / "model").iterdir())
+        if run.name in earlier and model_time < args.output.stat().st_mtime:
+            results[run.name] = earlier[run.name]
+            continue
         # the row's own head config, so that its trained head is loaded (not re-initialised)
         _, saved = read_backbone_config(run / "model")
         head = saved["head"]
