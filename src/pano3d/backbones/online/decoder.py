@@ -18,7 +18,8 @@ multi-aspect-ratio path); a plain call is one group. Semantics (official `MUSt3R
 
 Cross-attention queries of all views are concatenated into one sequence per batch element (with
 a boolean mask for the "not its own tokens" rule) instead of repeating the memory per view;
-mathematically identical, and the memory is never copied per view.
+mathematically identical, and the memory is never copied per view. Inside frame streams
+(`pano3d.runtime.streams`) the views of a call are split over threads (`view_streams.py`).
 """
 
 from __future__ import annotations
