@@ -5,8 +5,8 @@ configs/ablations/base.yaml).
     python training/ablations/val_losses.py runs/ablations/joint runs/ablations/gamma_1 ... -o OUT.json
 
 At a small training budget the masks of every row are still weak (held-out IoU near zero), while the
-validation losses already separate the rows; docs/results.md reports both. Rows already in OUT.json
-whose model is older than that file are not scored again.
+validation losses already separate the rows; docs/results.md reports both. OUT.json accumulates:
+rows already in it whose model is older than the file are not scored again, other rows stay.
 """
 
 from __future__ import annotations
@@ -32,9 +32,10 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=BASE, help="the rows' training config")
     args = parser.parse_args()
     torch.manual_seed(0)
-    results, earlier = {}, {}
+    earlier = {}
     if args.output.is_file():  # rows scored before, whose model has not changed since, are kept
         earlier = json.loads(args.output.read_text())
+    results = dict(earlier)  # rows of other runs stay in OUT.json
     for run in args.runs:
         model_time = max(p.stat().st_mtime for p in (run / "model").iterdir())
         if run.name in earlier and model_time < args.output.stat().st_mtime:
