@@ -105,11 +105,8 @@ def write_scene_glbs(
 
     trimesh builds the first; the others are `recolored_glb` copies of it.
     """
-    first = None
-    for name, colors in colorings.items():
-        if first is None:
-            first = scene_glb_bytes(xyz, colors, camera_poses, intrinsics, image_size, frustum_depth)
-            data = first
-        else:
-            data = recolored_glb(first, colors)
-        (folder / name).write_bytes(data)
+    (first_name, first_colors), *others = colorings.items()
+    first = scene_glb_bytes(xyz, first_colors, camera_poses, intrinsics, image_size, frustum_depth)
+    (folder / first_name).write_bytes(first)
+    for name, colors in others:
+        (folder / name).write_bytes(recolored_glb(first, colors))

@@ -70,6 +70,11 @@ def uses_streams(name: str) -> bool:
     return name.endswith(STREAMS)
 
 
+def candidate_streams(name: str) -> int:
+    """Frame streams a candidate runs with: the thread count for a streams variant, else 1."""
+    return torch.get_num_threads() if uses_streams(name) else 1
+
+
 def error_bound(name: str) -> float:
     return ERROR_BOUNDS[base_name(name)]
 
@@ -78,7 +83,7 @@ def label(name: str) -> str:
     """A candidate's name for notes; numpy's BLAS is named with its library and kernel set."""
     base = base_name(name)
     text = f"fp32 ({blas_label()} linears)" if base == "fp32+numpy" else LABELS[base]
-    return text + (f", {torch.get_num_threads()} frame streams" if uses_streams(name) else "")
+    return text + (f", {candidate_streams(name)} frame streams" if uses_streams(name) else "")
 
 
 # the linear mode (`pano3d.runtime.linear_modes`) each candidate runs its linears in
@@ -136,8 +141,8 @@ def probe_bf16(device: torch.device) -> bool:
 
 def _from_name(name: str, device: torch.device) -> Precision:
     base = base_name(name)
-    streams = torch.get_num_threads() if uses_streams(name) else 1
-    return Precision(device.type, torch.bfloat16 if base == "bf16" else None, LINEARS[base], streams)
+    dtype = torch.bfloat16 if base == "bf16" else None
+    return Precision(device.type, dtype, LINEARS[base], candidate_streams(name))
 
 
 def cpu_candidates(requested: str, train: bool) -> list[str]:
@@ -208,7 +213,7 @@ def measure(
         for name in candidates:
             total, error = 0.0, 0.0
             best = min(seconds.values(), default=float("inf"))
-            streams = torch.get_num_threads() if uses_streams(name) else 1
+            streams = candidate_streams(name)
             with _candidate(model, name, train), frame_streams(streams):
                 for index, item in enumerate(workload.items):
                     run = item_runner(model, item, workload, streams)

@@ -22,7 +22,7 @@ import contextlib
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor, wait
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import torch
 
@@ -112,9 +112,13 @@ def run_streams(fn: Callable[[T], R], chunks: Sequence[T]) -> list[R]:
         return [first, *(f.result() for f in futures)]
 
 
-def in_frame_streams(fn: Callable[[torch.Tensor], torch.Tensor], frames: torch.Tensor) -> torch.Tensor:
-    """fn(frames) for a per-frame fn of (F, ...) -> (F, ...): split over streams where they are on."""
+def in_frame_streams(fn: Callable[[torch.Tensor], Any], frames: torch.Tensor) -> Any:
+    """fn(frames) for a per-frame fn of (F, ...) -> (F, ...) or a tuple of such tensors: split over
+    streams where they are on, the parts concatenated along the frames."""
     streams = stream_count(frames.shape[0], frames.device)
     if streams < 2:
         return fn(frames)
-    return torch.cat(run_streams(fn, [frames[s] for s in split_evenly(frames.shape[0], streams)]))
+    parts = run_streams(fn, [frames[s] for s in split_evenly(frames.shape[0], streams)])
+    if isinstance(parts[0], tuple):
+        return tuple(torch.cat(column) for column in zip(*parts))
+    return torch.cat(parts)

@@ -277,11 +277,14 @@ class MemoryDecoder(nn.Module):
         chunks = None
         if update and keep_all is None:
             streams = stream_count(num_views, views[0].device)
-            if streams > 1:
+            if streams > 1:  # the views stay split until the last layer
                 chunks = ViewChunks(groups, split_evenly(num_views, streams))
+                view_chunks, pos_chunks = chunks.split(views, B), chunks.split(pos, B)
         for index, block in enumerate(self.blocks_dec):
             if chunks is not None:  # per layer: memory rows of every view, then each view's update
-                views, layer_input = chunks.update_layer(block, views, pos, attn_mask, B, staging, index)
+                view_chunks, layer_input = chunks.update_layer(
+                    block, view_chunks, pos_chunks, attn_mask, B, staging, index
+                )
                 new_layer_inputs.append(layer_input)
                 continue
             if update:
@@ -295,6 +298,8 @@ class MemoryDecoder(nn.Module):
                 for g, x in enumerate(views):
                     keep_all[g].append(x.reshape(B, groups[g].tokens.shape[1], *x.shape[1:]))
 
+        if chunks is not None:
+            views = chunks.merge(view_chunks, B)
         new_tokens = None
         out_memory = memory
         if update:

@@ -30,7 +30,7 @@ from pano3d.backbones.online.pointmap_head import postprocess_raw
 from pano3d.config import from_dict
 from pano3d.geometry.cameras import camera_poses_from_pointmaps
 from pano3d.layers.rope2d import RoPE2D
-from pano3d.runtime.streams import run_streams, split_evenly, stream_count
+from pano3d.runtime.streams import in_frame_streams
 
 ARCHITECTURE = "must3r"
 
@@ -82,13 +82,7 @@ class OnlineBackbone(nn.Module):
         if images.dim() != 5 or images.shape[2] != 3:
             raise ValueError(f"images must be (B, N, 3, H, W), got {tuple(images.shape)}")
         B, N, _, H, W = images.shape
-        flat = images.reshape(B * N, 3, H, W)
-        streams = stream_count(B * N, images.device)
-        if streams > 1:  # frames are encoded independently: whole encoder passes side by side
-            parts = run_streams(self.encoder, [flat[s] for s in split_evenly(B * N, streams)])
-            tokens, pos = torch.cat([t for t, _ in parts]), torch.cat([p for _, p in parts])
-        else:
-            tokens, pos = self.encoder(flat)
+        tokens, pos = in_frame_streams(self.encoder, images.reshape(B * N, 3, H, W))
         p = self.patch_size
         return EncoderOutput(
             tokens=tokens.reshape(B, N, *tokens.shape[1:]),

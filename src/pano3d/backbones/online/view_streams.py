@@ -88,15 +88,15 @@ class ViewChunks:
     def update_layer(
         self,
         block: torch.nn.Module,
-        views: list[torch.Tensor],
-        pos: list[torch.Tensor],
+        view_chunks: list[list[torch.Tensor]],
+        pos_chunks: list[list[torch.Tensor]],
         attn_mask: torch.Tensor | None,
         batch_size: int,
         staging: MemoryAppend,
         index: int,
-    ) -> tuple[list[torch.Tensor], torch.Tensor]:
-        """One update layer in streams -> (updated views, this layer's input (B, sum N, D))."""
-        view_chunks, pos_chunks = self.split(views, batch_size), self.split(pos, batch_size)
+    ) -> tuple[list[list[torch.Tensor]], torch.Tensor]:
+        """One update layer in streams, on `split` views and positions -> (updated view chunks,
+        this layer's input (B, sum N, D))."""
         inputs = [concat_views(chunk, batch_size) for chunk in view_chunks]
         rows = run_streams(block.prepare_memory, inputs)
         stored = staging.keys(index, torch.cat(rows, dim=1))
@@ -107,4 +107,4 @@ class ViewChunks:
             mask = attn_mask[rows_of_chunk] if attn_mask is not None else None
             return block(chunk, chunk_pos, stored, mask, batch_size)
 
-        return self.merge(run_streams(update, jobs), batch_size), torch.cat(inputs, dim=1)
+        return run_streams(update, jobs), torch.cat(inputs, dim=1)
