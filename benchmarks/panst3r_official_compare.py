@@ -32,8 +32,10 @@ Frames: `--frames` random images in [-1, 1] of `--height` x `--width` (default 3
 Ours runs once per float32 linear kernel of `--kernels` (`pano3d.runtime.linear_modes`: `mkl` =
 plain `nn.Linear`, `onednn`, `numpy` = numpy's BLAS), sides `ours_fp32_<kernel>`; `pano3d predict`
 runs whichever its precision probe measures fastest. Runs are interleaved (official, ours per
-kernel, official, ...), each side reports min over `--repeats` of
-wall and process CPU time; the load average is recorded before and after. Outputs: per tensor
+kernel, official, ...), each side reports min over `--repeats` of wall and process CPU time and
+the official / ours wall ratio of every round with their median (`x round`); the load average is
+recorded before and after. `--flops` first counts every side's FLOPs (`torch.utils.flop_counter`,
+ours on plain `nn.Linear`), per module, so the time ratio can be read against the work ratio. Outputs: per tensor
 max |ours - official| / max|official| (`rel_err`) and the norm ratio (`rel_err_norm`); label maps and
 segment lists after post-processing compared for equality.
 
@@ -48,6 +50,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import sys
 import types
 from argparse import Namespace
@@ -226,7 +229,28 @@ def _summary(head: dict, times: dict, outputs: dict) -> dict:
     for row in result["sides"].values():
         row["speedup_wall"] = base["min_wall_s"] / row["min_wall_s"]
         row["speedup_cpu"] = base["min_cpu_s"] / row["min_cpu_s"]
+        # official / ours within each round: the machine's speed drifts between rounds, less within one
+        rounds = [a / b for a, b in zip(base["wall_s"], row["wall_s"])]
+        row["speedup_wall_rounds"] = rounds
+        row["speedup_wall_median_round"] = statistics.median(rounds)
     return result
+
+
+def count_flops(fn) -> dict:
+    """FLOPs of one call by `torch.utils.flop_counter` (matmuls, convolutions, attention; ours must
+    run plain `nn.Linear`: numpy / oneDNN linears are invisible to it): total and per module down to
+    depth 3 of the module tree, in GFLOP."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fn()
+    per_module = {
+        name: sum(counts.values()) / 1e9
+        for name, counts in counter.get_flop_counts().items()
+        if name.count(".") <= 3 and name != "Global"
+    }
+    return {"total_gflop": counter.get_total_flops() / 1e9, "per_module_gflop": per_module}
 
 
 def compare(official, version: str, args, save) -> dict:
@@ -260,6 +284,12 @@ def compare(official, version: str, args, save) -> dict:
     times: dict[str, list] = {k: [] for k in sides}
     outputs: dict[str, dict] = {}
     result: dict = {}
+    if args.flops:  # official vs ours on plain nn.Linear (the only kernel the counter sees)
+        with torch.inference_mode():
+            head["flops"] = {"official_fp32": count_flops(sides["official_fp32"]),
+                             "ours_fp32_mkl": count_flops(ours_with("mkl"))}  # fmt: skip
+        for side, row in head["flops"].items():
+            print(f"  {version} {side:<16} {row['total_gflop']:10.1f} GFLOP", flush=True)
     with torch.inference_mode():
         for _ in range(args.repeats):
             for side, fn in sides.items():
@@ -296,6 +326,7 @@ def main() -> None:
         help="float32 linear kernels of ours, one side each (those that do not run here are skipped)",
     )
     parser.add_argument("--profile", action="store_true", help="torch.profiler top ops of every run (slower)")
+    parser.add_argument("--flops", action="store_true", help="count each side's FLOPs first (one more call each)")
     parser.add_argument(
         "-o", "--output", default=None, help="default benchmarks/results/panst3r_official_compare_<kind>.json"
     )
@@ -327,14 +358,15 @@ def main() -> None:
 
     for version in args.versions:
         results.append(compare(official, version, args, save))
-    header = f"{'side':<17}{'min wall s':>11}{'min cpu s':>10}{'x wall':>8}{'x cpu':>7}"
+    header = f"{'side':<17}{'min wall s':>11}{'min cpu s':>10}{'x wall':>8}{'x cpu':>7}{'x round':>8}"
     print(f"\n{'':<4}{header}  equal maps/segments")
     for r in results:
         for side, row in r["sides"].items():
             worst = max(row["rel_err_vs_official_fp32"].values())
             print(
                 f"{r['version']:<4}{side:<17}{row['min_wall_s']:>11.2f}{row['min_cpu_s']:>10.2f}"
-                f"{row['speedup_wall']:>8.2f}{row['speedup_cpu']:>7.2f}  {row['label_maps_equal']}/"
+                f"{row['speedup_wall']:>8.2f}{row['speedup_cpu']:>7.2f}"
+                f"{row['speedup_wall_median_round']:>8.2f}  {row['label_maps_equal']}/"
                 f"{row['segments_equal']} ({row['segments']} segments), max rel err {worst:.1e}"
             )
         print(f"    load average before {r['load_average_before']} after {r['load_average_after']}")

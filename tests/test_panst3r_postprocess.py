@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from pano3d.panst3r import postprocess
 from pano3d.panst3r.postprocess import _probabilities, panoptic_postprocess, qubo_weights, solve_qubo
 from support.panst3r_support import FIXTURE, SCENES, scene
 
@@ -57,6 +58,27 @@ def test_qubo_weights_match_official(name):
     W = qubo_weights(_probabilities(masks, sizes))
     official = scene(name)["postprocess"]["trace/postprocess.weight_from_masks/0/out/W"].numpy()
     np.testing.assert_allclose(W, official, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("method", ["standard_v1", "standard_v2"])
+def test_standard_is_the_same_for_every_query_chunk(monkeypatch, method):
+    """The streaming pass over chunks of queries: same maps, confidences and segments whatever the
+    chunk, including ties split across chunks (a duplicated query: the first one wins, as argmax)."""
+    gen = torch.Generator().manual_seed(7)
+    logits = torch.randn(9, 5, generator=gen) * 3
+    masks = [torch.randn(9, 16, 16, generator=gen) * 4, torch.randn(9, 24, 16, generator=gen) * 4]
+    logits[5], masks[0][5], masks[1][5] = logits[2], masks[0][2], masks[1][2]
+    sizes = [(256, 256), (384, 256)]  # views of >= 2^16 pixels: the ones that are chunked
+    results = []
+    for pixels in (1, 2 * 256 * 384, 1 << 21):  # one query per chunk, two or three, all at once
+        monkeypatch.setattr(postprocess, "_CHUNK_PIXELS", pixels)
+        results.append(panoptic_postprocess(method, logits, masks, sizes, cls_threshold=0.05, overlap_threshold=0.1))
+    first = results[0]
+    assert first.segments and all(s["query_id"] != 5 for s in first.segments)
+    for other in results[1:]:
+        assert other.segments == first.segments
+        for a, b in zip(first.pan + first.conf, other.pan + other.conf):
+            assert torch.equal(a, b)
 
 
 @pytest.mark.slow

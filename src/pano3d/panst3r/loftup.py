@@ -96,8 +96,14 @@ class _CrossOnlyBlock(nn.Module):
         self.norm_y = nn.LayerNorm(dim)
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        x = x + self.cross_attn(self.norm2(x), self.norm_y(y))
-        return x + self.mlp(self.norm3(x))
+        """x (B, H*W, dim) pixels, y (B, h*w, dim) tokens -> (B, H*W, dim)."""
+        if torch.is_grad_enabled():
+            x = x + self.cross_attn(self.norm2(x), self.norm_y(y))
+            return x + self.mlp(self.norm3(x))
+        # no autograd graph: the residual sums in place (x is this block's own input, one pixel
+        # tensor of ~19 M floats per view at 384 x 512; a fresh one per sum costs its page faults)
+        x = x.add_(self.cross_attn(self.norm2(x), self.norm_y(y)))
+        return x.add_(self.mlp(self.norm3(x)))
 
 
 class LoftUpUpscaler(nn.Module):
@@ -141,7 +147,7 @@ class LoftUpUpscaler(nn.Module):
             guide = F.interpolate(guide, scale_factor=1.0 / self.output_stride, mode="bilinear")
         x = self.first_conv(self.fourier_feat[1](_min_max_scale(guide)))
         B, C, h, w = x.shape
-        x = x.flatten(2).transpose(1, 2)
+        x = x.flatten(2).transpose(1, 2).contiguous()  # pixel rows: the blocks add into them in place
         y = torch.cat((lr, self.lr_pe(lr)), dim=1).flatten(2).transpose(1, 2)
         y = self.lr_input_proj(y)
         for block in self.ca_transformer_blocks:

@@ -1,8 +1,9 @@
 """PanSt3R's panoptic post-processing (official `engine/postprocess.py`): v1, v2 and QUBO merging.
 
 All three take the class logits (Q, C), the per-view mask logits [v] (Q, h_v, w_v) and the view
-sizes [(H_v, W_v)]; masks go through sigmoid, bilinear resize to each view's size and zero padding
-to the largest (H, W) of the call (the padding takes part in QUBO's areas, as official). Segment
+sizes [(H_v, W_v)]; masks go through sigmoid and bilinear resize to each view's size (QUBO: zero
+padded to the largest (H, W) of the call, the padding takes part in its areas, as official; the
+standard method streams over chunks of queries instead of holding every query's full-size mask). Segment
 ids are shared by all views (one query = one id everywhere): the output is multi-view consistent.
 
 * `panoptic_standard` (v2: mask 0.25, overlap 0.5, 2 iterations; v1: 0.5, 0.8, 1): queries with
@@ -48,21 +49,67 @@ class PanopticResult:
     selected: list[int] = field(default_factory=list)
 
 
+# queries resized at once in the streaming pass: about 2 M probabilities (8 MB) per chunk. Only
+# views of >= 2^16 pixels are chunked: there a chunk's resize equals the all-query resize bit for
+# bit (measured at many shapes, 1 and 2 threads); on small views torch's bilinear kernel rounds
+# differently with the number of planes, and all queries at once are cheap anyway
+_CHUNK_PIXELS = 1 << 21
+_CHUNK_MIN_VIEW_PIXELS = 1 << 16
+
+
+def _view_probabilities(masks: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """masks (K, h, w) logits -> (K, H, W) sigmoid probabilities resized bilinearly to `size`."""
+    h, w = int(size[0]), int(size[1])
+    return F.interpolate(masks[None].float().sigmoid(), size=(h, w), mode="bilinear", align_corners=False)[0]
+
+
 def _probabilities(masks: Sequence[torch.Tensor], sizes: Sequence[tuple[int, int]]) -> torch.Tensor:
-    """-> (Q, V, H_max, W_max) sigmoid probabilities resized per view, zero padded."""
+    """-> (Q, V, H_max, W_max) sigmoid probabilities resized per view, zero padded (QUBO)."""
     H = max(int(s[0]) for s in sizes)
     W = max(int(s[1]) for s in sizes)
     out = torch.zeros(masks[0].shape[0], len(masks), H, W)
     for v, (m, (h, w)) in enumerate(zip(masks, sizes)):
-        prob = F.interpolate(
-            m[None].float().sigmoid(), size=(int(h), int(w)), mode="bilinear", align_corners=False
-        )
-        out[:, v, : int(h), : int(w)] = prob[0]
+        out[:, v, : int(h), : int(w)] = _view_probabilities(m, (h, w))
     return out
 
 
 def _crop(t: torch.Tensor, sizes) -> list[torch.Tensor]:
     return [t[v, : int(h), : int(w)].contiguous() for v, (h, w) in enumerate(sizes)]
+
+
+@dataclass
+class _Winners:
+    """Per view: winner[v] (H_v, W_v) int64 index of the query with the highest score x probability
+    (first one on ties, as argmax), won[v] its probability; large (K,) count of probability >= 0.5."""
+
+    winner: list[torch.Tensor]
+    won: list[torch.Tensor]
+    large: torch.Tensor
+
+
+def _winners(scores: torch.Tensor, masks: Sequence[torch.Tensor], sizes) -> _Winners:
+    """scores (K,), masks[v] (K, h_v, w_v) -> `_Winners`, in one pass over chunks of queries: the
+    (K, V, H, W) probabilities are never held at once (official: all 200 queries at full size)."""
+    K = len(scores)
+    large = torch.zeros(K, dtype=torch.int64)
+    winners, wons = [], []
+    for m, (h, w) in zip(masks, sizes):
+        pixels = int(h) * int(w)
+        step = max(1, _CHUNK_PIXELS // pixels) if pixels >= _CHUNK_MIN_VIEW_PIXELS else K
+        best = torch.full((int(h), int(w)), -float("inf"))
+        winner = torch.zeros((int(h), int(w)), dtype=torch.int64)
+        won = torch.zeros((int(h), int(w)))
+        for a in range(0, K, max(step, 1)):
+            prob = _view_probabilities(m[a : a + step], (h, w))
+            large[a : a + step] += (prob >= 0.5).flatten(1).sum(1)
+            top, index = (scores[a : a + step].view(-1, 1, 1) * prob).max(0)
+            better = top > best  # strict: an earlier query keeps a tie, as argmax over all of them
+            best = torch.where(better, top, best)
+            winner = torch.where(better, index + a, winner)
+            won = torch.where(better, prob.gather(0, index[None])[0], won)
+        winners.append(winner)
+        wons.append(won)
+    return _Winners(winners, wons, large)
 
 
 @torch.no_grad()
@@ -78,47 +125,43 @@ def panoptic_standard(
     temperature: float | None = None,
 ) -> PanopticResult:
     """Official `panoptic_inference_v2` (v1 = mask 0.5, overlap 0.8, niters 1), sigmoid label mode."""
-    probs = _probabilities(masks, sizes)
     cls = logits.float().sigmoid()
     scores, labels = cls.max(-1)
     keep = scores > cls_threshold
     if temperature is not None:
         scores, labels = F.softmax(cls / temperature, dim=-1).max(-1)
-    cur_scores, cur_classes = scores[keep], labels[keep]
-    cur_masks, cur_indices = probs[keep], torch.arange(len(keep))[keep]
-    cur_prob = cur_scores.view(-1, 1, 1, 1) * cur_masks
-    pan = torch.zeros(probs.shape[1:], dtype=torch.int32)
-    conf = torch.full(probs.shape[1:], void_confidence)
+    # the queries still in the race, as indices into the logits
+    current = torch.arange(len(keep))[keep]
+    views = [(int(h), int(w)) for h, w in sizes]
+    pan = [torch.zeros(v, dtype=torch.int32) for v in views]
+    conf = [torch.full(v, void_confidence) for v in views]
     segments: list[dict] = []
     for _ in range(niters):
-        pan = torch.zeros(probs.shape[1:], dtype=torch.int32)
-        conf = torch.full(probs.shape[1:], void_confidence)
+        pan = [torch.zeros(v, dtype=torch.int32) for v in views]
+        conf = [torch.full(v, void_confidence) for v in views]
         segments = []
-        if cur_masks.shape[0] == 0:
+        if len(current) == 0:
             break
-        winner = cur_prob.argmax(0)
         # official: a Python loop over the queries, one full-size pass each; every pixel has one
         # winner, so the per-query areas are one bincount and the painting one gather (same result)
-        won = cur_masks.gather(0, winner[None])[0]
-        painted = won >= mask_threshold
-        area = torch.bincount(winner[painted], minlength=len(cur_masks))
-        original = (cur_masks >= 0.5).flatten(1).sum(1)
-        ratio = area.double() / original.clamp_min(1).double()  # float64, as the official Python division
-        chosen = (area > 0) & (original > 0) & ~(ratio < overlap_threshold)
-        selected = chosen.nonzero()[:, 0].tolist()
-        ids = torch.zeros(len(cur_masks), dtype=torch.int32)
+        race = _winners(scores[current], [m[current] for m in masks], views)
+        painted = [won >= mask_threshold for won in race.won]
+        area = sum(torch.bincount(w[p], minlength=len(current)) for w, p in zip(race.winner, painted))
+        ratio = area.double() / race.large.clamp_min(1).double()  # float64, as the official Python division
+        chosen = (area > 0) & (race.large > 0) & ~(ratio < overlap_threshold)
+        selected = chosen.nonzero()[:, 0]
+        ids = torch.zeros(len(current), dtype=torch.int32)
         ids[selected] = torch.arange(1, len(selected) + 1, dtype=torch.int32)
-        painted &= ids[winner] > 0
-        pan = torch.where(painted, ids[winner], pan)
-        conf = torch.where(painted, won, conf)
+        for v, (winner, won, paint) in enumerate(zip(race.winner, race.won, painted)):
+            paint &= ids[winner] > 0
+            pan[v] = torch.where(paint, ids[winner], pan[v])
+            conf[v] = torch.where(paint, won, conf[v])
         segments = [
-            {"id": i + 1, "query_id": int(cur_indices[k]), "category_id": int(cur_classes[k])}
-            for i, k in enumerate(selected)
+            {"id": i + 1, "query_id": int(current[k]), "category_id": int(labels[current[k]])}
+            for i, k in enumerate(selected.tolist())
         ]
-        index = torch.tensor(selected, dtype=torch.int64)
-        cur_prob, cur_classes = cur_prob[index], cur_classes[index]
-        cur_indices, cur_masks = cur_indices[index], cur_masks[index]
-    return PanopticResult(_crop(pan, sizes), _crop(conf, sizes), segments)
+        current = current[selected]
+    return PanopticResult(pan, conf, segments)
 
 
 def qubo_weights(probs: torch.Tensor, penalty: float = 1.0) -> np.ndarray:
