@@ -35,9 +35,9 @@ runs whichever its precision probe measures fastest. Runs are interleaved (offic
 kernel, official, ...), each side reports min over `--repeats` of wall and process CPU time and
 the official / ours wall ratio of every round with their median (`x round`); the load average is
 recorded before and after. `--flops` first counts every side's FLOPs (`torch.utils.flop_counter`,
-ours on plain `nn.Linear`), per module, so the time ratio can be read against the work ratio. Outputs: per tensor
-max |ours - official| / max|official| (`rel_err`) and the norm ratio (`rel_err_norm`); label maps and
-segment lists after post-processing compared for equality.
+ours on plain `nn.Linear`), per module, so the time ratio can be read against the work ratio.
+Outputs: per tensor max |ours - official| / max|official| (`rel_err`) and the norm ratio
+(`rel_err_norm`); label maps and segment lists after post-processing compared for equality.
 
     python benchmarks/panst3r_official_compare.py --panst3r-root /tmp/official/naver+panst3r \
         --official-root /tmp/official --extra-path /tmp/offdeps --versions v1 v2 --threads 1 \
@@ -326,7 +326,9 @@ def main() -> None:
         help="float32 linear kernels of ours, one side each (those that do not run here are skipped)",
     )
     parser.add_argument("--profile", action="store_true", help="torch.profiler top ops of every run (slower)")
-    parser.add_argument("--flops", action="store_true", help="count each side's FLOPs first (one more call each)")
+    parser.add_argument(
+        "--flops", action="store_true", help="count each side's FLOPs first (one more call each)"
+    )
     parser.add_argument(
         "-o", "--output", default=None, help="default benchmarks/results/panst3r_official_compare_<kind>.json"
     )

@@ -72,7 +72,8 @@ def test_standard_is_the_same_for_every_query_chunk(monkeypatch, method):
     results = []
     for pixels in (1, 2 * 256 * 384, 1 << 21):  # one query per chunk, two or three, all at once
         monkeypatch.setattr(postprocess, "_CHUNK_PIXELS", pixels)
-        results.append(panoptic_postprocess(method, logits, masks, sizes, cls_threshold=0.05, overlap_threshold=0.1))
+        loose = {"cls_threshold": 0.05, "overlap_threshold": 0.1}
+        results.append(panoptic_postprocess(method, logits, masks, sizes, **loose))
     first = results[0]
     assert first.segments and all(s["query_id"] != 5 for s in first.segments)
     for other in results[1:]:
