@@ -118,3 +118,19 @@ def test_predict_refuses_a_folder_without_classes(tmp_path, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "no class embeddings" in err and err.count("\n") == 1
+
+
+def test_eval_runs_the_converted_folder(assets, tmp_path):
+    """`pano3d eval --model` on a PanSt3R folder: every protocol, on the folder's own predictions."""
+    data = tmp_path / "data"
+    assert main(["synth", str(data), "--scenes", "1", "--frames", "4", "--size", "96x64", "--quiet"]) == 0
+    report_path = tmp_path / "metrics.json"
+    argv = ["eval", "--data", str(data), "--model", str(assets / "model"), "--protocol", "all"]
+    assert main([*argv, "-o", str(report_path), "--quiet"]) == 0
+    report = json.loads(report_path.read_text())
+    assert {"unite", "iggt", "pq"} <= set(report["aggregate"])
+    scene_dir = next(p for p in data.iterdir() if (p / "color").is_dir())
+    from pano3d.eval.run import predict_for_eval
+
+    arrays = predict_for_eval(str(assets / "model"), scene_dir)
+    assert arrays["points"].shape[0] == 4 and arrays["instance"].shape == arrays["semantic"].shape

@@ -100,22 +100,16 @@ def build_options(args: argparse.Namespace):
 
 def load_model(name: str, device: str):
     """A Pano3D model, or a PanSt3R one for a folder written by `pano3d convert panst3r`."""
-    from pano3d.backbones.io import read_backbone_config
-    from pano3d.model import Pano3D
-    from pano3d.model.io import resolve_model_path
-    from pano3d.panst3r.io import load_panst3r
+    from pano3d.inference.loading import load_model as load_any
 
     check_device(device)
-    path = resolve_model_path(name)
-    if read_backbone_config(path)[0] == "panst3r":
-        return load_panst3r(path, device=device)
-    return Pano3D.from_pretrained(path, device=device)
+    return load_any(name, device)
 
 
 def is_panst3r(model) -> bool:
-    from pano3d.panst3r.model import PanSt3R
+    from pano3d.inference.loading import is_panst3r as check
 
-    return isinstance(model, PanSt3R)
+    return check(model)
 
 
 def check_device(device: str) -> None:
@@ -176,7 +170,6 @@ def print_summary(prediction, out: Path, seconds: float) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from pano3d.inference.inputs import collect_inputs
-    from pano3d.inference.predictor import Predictor
     from pano3d.utils.atomic import check_replaceable_dir
 
     start = time.perf_counter()
@@ -201,12 +194,9 @@ def run(args: argparse.Namespace) -> int:
         voxel_size=args.voxel_size, colmap=not args.no_colmap, glb=not args.no_glb, overwrite=args.overwrite
     )
     export.validate()
-    if is_panst3r(model):
-        from pano3d.inference.panst3r import predict_panst3r
+    from pano3d.inference.loading import predict_frames
 
-        prediction = predict_panst3r(model.to(args.device), frames, options)
-    else:
-        prediction = Predictor(model, options).predict(frames)
+    prediction = predict_frames(model, frames, options)
     check_some_points_kept(prediction)
     out = write_outputs(prediction, args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)

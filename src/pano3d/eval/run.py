@@ -27,8 +27,8 @@ from pano3d.eval.dataset_io import (
 from pano3d.eval.report import build_report
 from pano3d.eval.scene import FrameSelection, select_frames
 from pano3d.inference.inputs import collect_inputs
+from pano3d.inference.loading import is_panst3r, load_model, predict_frames
 from pano3d.inference.predictor import PredictOptions, Predictor
-from pano3d.model import Pano3D
 
 PROTOCOLS = ("unite", "iggt", "pq")
 
@@ -36,7 +36,8 @@ PROTOCOLS = ("unite", "iggt", "pq")
 class ModelPredictions:
     """scene folder -> the arrays of its `predictions.npz`, predicted from its `color/` frames.
 
-    `model`: a `Pano3D`, or a model name / folder (loaded once, on first use).
+    `model`: a `Pano3D` or `PanSt3R`, or a model name / folder of either kind (loaded once, on
+    first use; `pano3d.inference.loading`).
     """
 
     def __init__(self, model, options: PredictOptions | None = None) -> None:
@@ -45,15 +46,15 @@ class ModelPredictions:
         self._predictor: Predictor | None = None
 
     def __call__(self, scene_dir: Path) -> dict[str, np.ndarray]:
-        if self._predictor is None:
-            model = self._model
-            if isinstance(model, (str, Path)):
-                model = Pano3D.from_pretrained(model)
-            self._predictor = Predictor(model, self._options)
+        if isinstance(self._model, (str, Path)):
+            self._model = load_model(self._model)
+        if self._predictor is None and not is_panst3r(self._model):
+            self._predictor = Predictor(self._model, self._options)
         color = Path(scene_dir) / "color"
         if not color.is_dir():
             raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")
-        return self._predictor.predict(collect_inputs([color])).to_npz_arrays()
+        frames = collect_inputs([color])
+        return predict_frames(self._model, frames, self._options, self._predictor).to_npz_arrays()
 
 
 def predict_for_eval(model, scene_dir, options: PredictOptions | None = None) -> dict[str, np.ndarray]:
