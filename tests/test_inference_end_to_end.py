@@ -19,6 +19,7 @@ from pano3d.model import Pano3D
 from pano3d.model.config import pano3d_preset
 from pano3d.prediction import Prediction
 from support.cpu_capability import bf16_autocast, skip_reason
+from support.eval_support import eval_model_on_synth
 
 
 @pytest.fixture(scope="module")
@@ -108,13 +109,7 @@ def test_python_api_predict_and_query(assets):
 
 
 def test_eval_with_model_and_demo(assets, tmp_path):
-    data = tmp_path / "data"
-    assert main(["synth", str(data), "--scenes", "1", "--frames", "4", "--size", "64x64", "--quiet"]) == 0
-    report_path = tmp_path / "metrics.json"
-    argv = ["eval", "--data", str(data), "--model", str(assets / "online"), "--protocol", "all"]
-    assert main([*argv, "-o", str(report_path), "--quiet"]) == 0
-    report = json.loads(report_path.read_text())
-    assert {"unite", "iggt", "pq"} <= set(report["aggregate"])
+    eval_model_on_synth(assets / "online", tmp_path, "64x64")
     demo = tmp_path / "demo"
     assert main(["demo", "--model", str(assets / "online"), "-o", str(demo), "--frames", "4", "--quiet"]) == 0
     assert (demo / "metrics.json").is_file()

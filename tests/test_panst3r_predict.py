@@ -17,6 +17,7 @@ from pano3d.inference.panst3r import predict_panst3r
 from pano3d.inference.prediction import Prediction
 from pano3d.inference.predictor import PredictOptions
 from pano3d.panst3r.io import load_panst3r
+from support.eval_support import eval_model_on_synth
 from support.panst3r_support import CLASSES, FIXTURE, convert_fixture, dinov2_config_folder, rel_err, scene
 
 
@@ -122,15 +123,8 @@ def test_predict_refuses_a_folder_without_classes(tmp_path, capsys):
 
 def test_eval_runs_the_converted_folder(assets, tmp_path):
     """`pano3d eval --model` on a PanSt3R folder: every protocol, on the folder's own predictions."""
-    data = tmp_path / "data"
-    assert main(["synth", str(data), "--scenes", "1", "--frames", "4", "--size", "96x64", "--quiet"]) == 0
-    report_path = tmp_path / "metrics.json"
-    argv = ["eval", "--data", str(data), "--model", str(assets / "model"), "--protocol", "all"]
-    assert main([*argv, "-o", str(report_path), "--quiet"]) == 0
-    report = json.loads(report_path.read_text())
-    assert {"unite", "iggt", "pq"} <= set(report["aggregate"])
-    scene_dir = next(p for p in data.iterdir() if (p / "color").is_dir())
+    _, data = eval_model_on_synth(assets / "model", tmp_path, "96x64")
     from pano3d.eval.run import predict_for_eval
 
-    arrays = predict_for_eval(str(assets / "model"), scene_dir)
+    arrays = predict_for_eval(str(assets / "model"), data / "scene_0000")
     assert arrays["points"].shape[0] == 4 and arrays["instance"].shape == arrays["semantic"].shape

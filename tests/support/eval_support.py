@@ -1,0 +1,23 @@
+"""`pano3d eval --model` on a freshly generated procedural scene, for the end-to-end tests."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pano3d.cli.main import main
+
+
+def eval_model_on_synth(model: str | Path, root: Path, size: str, frames: int = 4) -> tuple[dict, Path]:
+    """`pano3d synth` one scene of `frames` frames at `size` ("WxH") under root/data, then
+    `pano3d eval --data root/data --model MODEL --protocol all` -> (the JSON report, root/data);
+    asserts every protocol is in the aggregate."""
+    data = root / "data"
+    synth = ["synth", str(data), "--scenes", "1", "--frames", str(frames), "--size", size, "--quiet"]
+    assert main(synth) == 0
+    report_path = root / "metrics.json"
+    argv = ["eval", "--data", str(data), "--model", str(model), "--protocol", "all"]
+    assert main([*argv, "-o", str(report_path), "--quiet"]) == 0
+    report = json.loads(report_path.read_text())
+    assert {"unite", "iggt", "pq"} <= set(report["aggregate"])
+    return report, data
