@@ -106,12 +106,6 @@ def load_model(name: str, device: str):
     return load_any(name, device)
 
 
-def is_panst3r(model) -> bool:
-    from pano3d.inference.loading import is_panst3r as check
-
-    return check(model)
-
-
 def check_device(device: str) -> None:
     """UserError unless `device` is cpu, an available cuda device or mps."""
     import torch
@@ -223,6 +217,7 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
 
     from pano3d.backbones.online.keyframes import linspace_keyframes
     from pano3d.export.stream_outputs import write_stream_outputs
+    from pano3d.inference.loading import is_panst3r
     from pano3d.inference.stream_sources import VideoFrames
     from pano3d.inference.streaming import StreamingOptions, stream_predict
     from pano3d.prediction import resolve_min_confidence

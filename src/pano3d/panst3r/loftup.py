@@ -86,6 +86,12 @@ class _CrossAttention(nn.Module):
         return self.proj(out.transpose(1, 2).reshape(B, Nq, D))
 
 
+def _residual(x: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """x + delta; without autograd in place (x is a block's own pixel tensor, ~19 M floats per view
+    at 384 x 512: a fresh one per sum costs its page faults)."""
+    return x + delta if torch.is_grad_enabled() else x.add_(delta)
+
+
 class _CrossOnlyBlock(nn.Module):
     def __init__(self, dim: int, heads: int) -> None:
         super().__init__()
@@ -97,13 +103,8 @@ class _CrossOnlyBlock(nn.Module):
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """x (B, H*W, dim) pixels, y (B, h*w, dim) tokens -> (B, H*W, dim)."""
-        if torch.is_grad_enabled():
-            x = x + self.cross_attn(self.norm2(x), self.norm_y(y))
-            return x + self.mlp(self.norm3(x))
-        # no autograd graph: the residual sums in place (x is this block's own input, one pixel
-        # tensor of ~19 M floats per view at 384 x 512; a fresh one per sum costs its page faults)
-        x = x.add_(self.cross_attn(self.norm2(x), self.norm_y(y)))
-        return x.add_(self.mlp(self.norm3(x)))
+        x = _residual(x, self.cross_attn(self.norm2(x), self.norm_y(y)))
+        return _residual(x, self.mlp(self.norm3(x)))
 
 
 class LoftUpUpscaler(nn.Module):

@@ -99,7 +99,7 @@ def _winners(scores: torch.Tensor, masks: Sequence[torch.Tensor], sizes) -> _Win
         best = torch.full((int(h), int(w)), -float("inf"))
         winner = torch.zeros((int(h), int(w)), dtype=torch.int64)
         won = torch.zeros((int(h), int(w)))
-        for a in range(0, K, max(step, 1)):
+        for a in range(0, K, step):
             prob = _view_probabilities(m[a : a + step], (h, w))
             large[a : a + step] += (prob >= 0.5).flatten(1).sum(1)
             top, index = (scores[a : a + step].view(-1, 1, 1) * prob).max(0)
@@ -137,10 +137,7 @@ def panoptic_standard(
     conf = [torch.full(v, void_confidence) for v in views]
     segments: list[dict] = []
     for _ in range(niters):
-        pan = [torch.zeros(v, dtype=torch.int32) for v in views]
-        conf = [torch.full(v, void_confidence) for v in views]
-        segments = []
-        if len(current) == 0:
+        if len(current) == 0:  # the previous iteration selected nothing: its maps are all void
             break
         # official: a Python loop over the queries, one full-size pass each; every pixel has one
         # winner, so the per-query areas are one bincount and the painting one gather (same result)
@@ -152,10 +149,10 @@ def panoptic_standard(
         selected = chosen.nonzero()[:, 0]
         ids = torch.zeros(len(current), dtype=torch.int32)
         ids[selected] = torch.arange(1, len(selected) + 1, dtype=torch.int32)
-        for v, (winner, won, paint) in enumerate(zip(race.winner, race.won, painted)):
-            paint &= ids[winner] > 0
-            pan[v] = torch.where(paint, ids[winner], pan[v])
-            conf[v] = torch.where(paint, won, conf[v])
+        labelled = [ids[w] for w in race.winner]
+        painted = [p & (i > 0) for p, i in zip(painted, labelled)]
+        pan = [torch.where(p, i, 0) for p, i in zip(painted, labelled)]
+        conf = [torch.where(p, won, void_confidence) for p, won in zip(painted, race.won)]
         segments = [
             {"id": i + 1, "query_id": int(current[k]), "category_id": int(labels[current[k]])}
             for i, k in enumerate(selected.tolist())
