@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import types
 import typing
 from pathlib import Path
@@ -22,6 +23,7 @@ from pano3d.errors import UserError
 from pano3d.utils.atomic import atomic_write_text
 
 T = TypeVar("T")
+_YAML11_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
 
 
 def to_dict(cfg: Any) -> Any:
@@ -100,6 +102,8 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
+        if isinstance(value, str) and _YAML11_FLOAT.fullmatch(value.strip()):
+            return float(value)  # YAML 1.1 reads `3e-4` (no dot) as a string
         raise UserError(f"config key '{key}': expected a number, got {value!r}")
     if tp is str:
         if isinstance(value, str):
@@ -149,22 +153,64 @@ def _parse_scalar(text: str) -> Any:
         return text
 
 
+def _unwrap_optional(tp: Any) -> Any:
+    """`X | None` -> X (when X is the only other member); anything else unchanged."""
+    origin = get_origin(tp)
+    if origin is Union or (hasattr(types, "UnionType") and isinstance(tp, types.UnionType)):
+        members = [a for a in get_args(tp) if a is not type(None)]
+        if len(members) == 1:
+            return members[0]
+    return tp
+
+
+def _child_type(tp: Any, node: dict, part: str, shown: str, item: str) -> Any:
+    """The type of key `part` inside a mapping of type `tp` (None = free-form, anything goes).
+
+    A dataclass may name the dataclass behind one of its free-form mapping fields with a class
+    attribute `OVERRIDE_TYPES = {field: callable(that dataclass's own data) -> type}` (e.g. the
+    task's options, whose class depends on `task.name`), so overrides reach keys that are not in
+    the file yet and a wrong key lists every valid one.
+    """
+    if dataclasses.is_dataclass(tp):
+        fields = {f.name for f in dataclasses.fields(tp) if f.init}
+        if part not in fields:
+            raise UserError(
+                f"override {item!r}: unknown config key '{shown}'; allowed keys: {', '.join(sorted(fields))}"
+            )
+        resolver = getattr(tp, "OVERRIDE_TYPES", {}).get(part)
+        return resolver(node) if resolver is not None else _unwrap_optional(get_type_hints(tp)[part])
+    if get_origin(tp) is dict:
+        args = get_args(tp)
+        return _unwrap_optional(args[1]) if args and args[1] is not Any else None
+    return None
+
+
 def apply_overrides(cfg: T, overrides: list[str]) -> T:
-    """Return a copy of `cfg` with `key.sub=value` overrides applied (values parsed as YAML)."""
+    """Return a copy of `cfg` with `key.sub=value` overrides applied (values parsed as YAML).
+
+    Any key the config's dataclasses define can be set, also one that the file left out (a missing
+    or null section is created, e.g. `task.options.real_val_data.root=D`); an unknown key stops
+    with the full list of keys valid at that level.
+    """
     data = to_dict(cfg)
     for item in overrides:
         if "=" not in item:
             raise UserError(f"override {item!r} must look like key=value (e.g. optim.lr=1e-4)")
         key, text = item.split("=", 1)
-        node = data
+        node, tp = data, type(cfg)
         parts = key.strip().split(".")
-        for i, part in enumerate(parts[:-1]):
-            if not isinstance(node, dict) or part not in node:
-                raise UserError(f"override {item!r}: unknown config key '{'.'.join(parts[: i + 1])}'")
-            node = node[part]
-        if not isinstance(node, dict) or parts[-1] not in node:
-            allowed = ", ".join(sorted(node)) if isinstance(node, dict) else ""
-            raise UserError(f"override {item!r}: unknown config key '{key}'; allowed keys: {allowed}")
+        for i, part in enumerate(parts):
+            shown = ".".join(parts[: i + 1])
+            child = _child_type(tp, node, part, shown, item)
+            if i == len(parts) - 1:
+                break
+            if node.get(part) is None:
+                node[part] = {}  # a section left out of the file: from_dict fills its defaults
+            if not isinstance(node[part], dict):
+                raise UserError(f"override {item!r}: config key '{shown}' holds a value, not a section")
+            node, tp = node[part], child
+        if tp is None and not isinstance(node, dict):
+            raise UserError(f"override {item!r}: unknown config key '{key}'")
         node[parts[-1]] = _parse_scalar(text)
     return from_dict(type(cfg), data)
 

@@ -43,12 +43,15 @@ class SetCriterionOutput:
         return self.losses["loss_sem"]
 
 
-def count_matched_masks(targets: Sequence[Targets], num_queries: int, device: torch.device) -> torch.Tensor:
-    """Number of matched masks over the batch, averaged over processes, at least 1."""
+def count_matched_masks(
+    targets: Sequence[Targets], num_queries: int, device: torch.device, across_ranks: bool = True
+) -> torch.Tensor:
+    """Number of matched masks over the batch, averaged over processes (an all-reduce, unless
+    `across_ranks` is False: evaluation counts its own), at least 1."""
     count = torch.tensor(
         float(sum(min(t.num_targets, num_queries) for t in targets)), device=device, dtype=torch.float32
     )
-    if dist.is_available() and dist.is_initialized():
+    if across_ranks and dist.is_available() and dist.is_initialized():
         dist.all_reduce(count)
         count = count / dist.get_world_size()
     return count.clamp(min=1.0)
@@ -127,16 +130,19 @@ class SetCriterion:
         layer_predictions: Sequence[LayerPrediction],
         targets: Sequence[Targets],
         generator: torch.Generator | None = None,
+        across_ranks: bool = True,
     ) -> SetCriterionOutput:
         """layer_predictions: per decoder layer (class_logits (B, K, C+1) [or (B, S, K, C+1) for S
         phases supervised jointly], mask_logits (B, K, N, h, w)), final layer last.
-        targets: one `Targets` per sequence (masks at any resolution, e.g. the image's)."""
+        targets: one `Targets` per sequence (masks at any resolution, e.g. the image's).
+        across_ranks: normalise by the mask count of all processes (training under DDP); False
+        for a rank-local loss (evaluation)."""
         if len(layer_predictions) == 0:
             raise ValueError("the set criterion needs at least one decoder layer's prediction")
         num_layers = len(layer_predictions)
         layers = range(num_layers) if self.config.deep_supervision else [num_layers - 1]
         final_masks = layer_predictions[-1][1]
-        num_masks = count_matched_masks(targets, final_masks.shape[1], final_masks.device)
+        num_masks = count_matched_masks(targets, final_masks.shape[1], final_masks.device, across_ranks)
         c = self.config
         losses: dict[str, torch.Tensor] = {}
         total = final_masks.new_zeros((), dtype=torch.float32)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pano3d.errors import UserError
 
@@ -119,6 +119,14 @@ class LogConfig:
 class TaskConfig:
     name: TaskName = "toy"
     options: dict[str, Any] = field(default_factory=dict)  # validated by the task's own config class
+    # `key=value` overrides of task.options.* are checked against the task's config class
+    OVERRIDE_TYPES: ClassVar[dict] = {"options": lambda data: _task_config_class(data.get("name", "toy"))}
+
+
+def _task_config_class(name: str) -> type:
+    from pano3d.train.tasks import task_class
+
+    return task_class(name).config_class
 
 
 @dataclass

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -19,6 +21,13 @@ from tqdm import tqdm
 from pano3d.utils.atomic import atomic_write_text
 
 LOG_NAME = "log.jsonl"
+
+
+def console(message: str) -> None:
+    """One line on stderr from rank 0 (`RANK` unset = a single process): what the run is doing."""
+    if int(os.environ.get("RANK", "0")) == 0:
+        sys.stderr.write(f"pano3d train: {message}\n")
+        sys.stderr.flush()
 
 
 def _clean(value: Any) -> Any:

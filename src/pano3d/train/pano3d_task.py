@@ -22,7 +22,7 @@ import dataclasses
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import torch
 from torch import nn
@@ -59,8 +59,9 @@ from pano3d.model import Pano3D
 from pano3d.model.config import Pano3DConfig, pano3d_preset
 from pano3d.model.io import resolve_model_path
 from pano3d.text.cache import embed_texts
+from pano3d.train.logging import console
 from pano3d.train.optim import ParamGroupSpec
-from pano3d.train.task import Split, StepOutput
+from pano3d.train.task import EvalResult, EvalShard, Split, StepOutput
 
 logger = logging.getLogger(__name__)
 Stage = Literal["dense", "geometry", "joint", "semantic"]
@@ -91,6 +92,8 @@ class SynthDataConfig:
 class Pano3DTaskConfig:
     """model: a Pano3D preset name; model_overrides: keys of Pano3DConfig replaced on top of it.
     init_from: a model folder (Pano3D or backbone-only) whose weights start the run.
+    init_other_backbone: let `init_from` hold a backbone of another kind (online / all_to_all) than
+        the `model` preset's; without it such a folder is refused. Its sizes are always the folder's.
     init_head: when the folder's head config differs from the requested one, "fresh" initialises the
         requested head anew (the E / F / gamma ablations), "matching" keeps every head tensor whose
         name and shape match (e.g. to add an image branch to a trained head).
@@ -104,6 +107,7 @@ class Pano3DTaskConfig:
     model: str = "tiny"
     model_overrides: dict[str, Any] = field(default_factory=dict)
     init_from: str = ""
+    init_other_backbone: bool = False
     init_head: Literal["fresh", "matching"] = "fresh"
     reset_confidence: bool = False
     text_encoder: str = "minilm"
@@ -122,6 +126,8 @@ class Pano3DTaskConfig:
     transform: TransformConfig = field(default_factory=TransformConfig)
     sequences_per_scene: int = 4
     data_seed_offset: int = 0
+    # overrides of model_overrides.* are checked against the model config
+    OVERRIDE_TYPES: ClassVar[dict] = {"model_overrides": lambda data: Pano3DConfig}
 
     def validate(self) -> None:
         if self.init_from and not Path(self.init_from).exists():
@@ -198,6 +204,7 @@ class Pano3DTask:
         self._criterion: SetCriterion | None = None
         self._class_names: list[str] | None = None
         self._thing: list[bool] | None = None
+        self._evaluating = False  # evaluation steps make no collective (losses stay rank-local)
 
     # ------------------------------------------------------------------ model
     def model_config(self) -> Pano3DConfig:
@@ -215,6 +222,12 @@ class Pano3DTask:
         if cfg.head.class_head == "text":
             cfg.head.text_dim = int(embed_texts(names[:1], self.config.text_encoder).shape[1])
         model, head_loaded = self._initial_model(cfg) if self.config.init_from else (Pano3D(cfg), set())
+        size, patch = self.train_transform().size, model.patch_size
+        if size is not None and (size[0] % patch or size[1] % patch):
+            raise UserError(
+                f"task.options.transform.size {list(size)}: width and height must be multiples of the "
+                f"backbone's patch size {patch} (e.g. {[max(patch, v // patch * patch) for v in size]})"
+            )
         if self.config.reset_confidence:
             for module in model.modules():
                 if isinstance(module, LinearPointmapHead):
@@ -243,6 +256,7 @@ class Pano3DTask:
         its backbone (sizes and weights) always; its head weights when the folder's head config
         equals the requested one, else per `init_head` (none, or those that match)."""
         source = Pano3D.from_pretrained(self.config.init_from, head=cfg.head)
+        self._check_init_backbone(source.config, cfg)
         wanted = dataclasses.replace(
             source.config, head=cfg.head, freeze_encoder=cfg.freeze_encoder, freeze_decoder=cfg.freeze_decoder
         )
@@ -262,6 +276,21 @@ class Pano3DTask:
             self.config.init_from, len(kept), len(model.head.state_dict()), self.config.init_head,
         )  # fmt: skip
         return model, kept
+
+    def _check_init_backbone(self, folder: Pano3DConfig, preset: Pano3DConfig) -> None:
+        """Refuse a folder whose backbone kind differs from the preset's (unless
+        `init_other_backbone`); say on the console which backbone sizes the run takes."""
+        source = self.config.init_from
+        if folder.backbone != preset.backbone and not self.config.init_other_backbone:
+            raise UserError(
+                f"task.options.init_from {source} holds a{_KIND_NAMES[folder.backbone]} backbone, but "
+                f"model {self.config.model!r} is a{_KIND_NAMES[preset.backbone]} model; give a folder of "
+                "that kind, another model preset, or set task.options.init_other_backbone=true"
+            )
+        console(
+            f"init_from {source}: {folder.backbone} backbone with the folder's sizes "
+            f"({backbone_sizes(folder)}); the preset {self.config.model!r} has {backbone_sizes(preset)}"
+        )
 
     def _classes(self) -> tuple[list[str], list[bool]]:
         """The class list of the training data: the procedural classes, or the real dataset's set."""
@@ -296,10 +325,26 @@ class Pano3DTask:
             )
         return root
 
+    def train_transform(self) -> TransformConfig:
+        """The augmentation of the training samples: `real_data.transform` when given, else
+        `transform` (for real data too: size, crop and jitter apply whichever data is read)."""
+        real = self.config.real_data
+        return real.transform if real is not None and real.transform is not None else self.config.transform
+
+    def real_val_transform(self) -> TransformConfig:
+        """Validation on real data: `real_val_data.transform` when given, else the training size
+        with a centre crop and no random augmentation (deterministic, at the trained resolution)."""
+        real = self.config.real_val_data
+        if real is not None and real.transform is not None:
+            return real.transform
+        fixed = {"crop": "center", "jitter": None, "zoom": (1.0, 1.0), "hflip": 0.0}
+        return dataclasses.replace(self.train_transform(), **fixed)
+
     def build_dataset(self, split: Split) -> Dataset:
         real = self.config.real_data if split == "train" else self.config.real_val_data
         if real is not None:
-            return build_real_dataset(real)
+            transform = self.train_transform() if split == "train" else self.real_val_transform()
+            return build_real_dataset(dataclasses.replace(real, transform=transform))
         if split == "val" and self.config.real_data is not None:
             raise UserError("task.options.real_val_data is needed to evaluate a run on real data")
         if split == "train" and self.config.pool is not None:
@@ -361,7 +406,9 @@ class Pano3DTask:
             if stage != "geometry":
                 layers = combine_phase_predictions(_layers(update.segmentation), _layers(render.segmentation))
                 targets = two_phase_targets(batch, plan)
-                sem = self.criterion(inner.config.head.num_classes)(layers, targets, generator)
+                sem = self.criterion(inner.config.head.num_classes)(
+                    layers, targets, generator, across_ranks=not self._evaluating
+                )
                 named["semantic"] = sem.total
                 self._add_dense_losses(named, render.segmentation, batch)
             metrics["render_views_masked"] = float((~plan.view_valid).float().mean())
@@ -373,7 +420,8 @@ class Pano3DTask:
                 named["geometry"] = losses_cfg.lambda_geo * geo["loss_geo"]
             if stage != "geometry":
                 sem = self.criterion(inner.config.head.num_classes)(
-                    _layers(output.segmentation), build_batch_targets(batch), generator
+                    _layers(output.segmentation), build_batch_targets(batch), generator,
+                    across_ranks=not self._evaluating,
                 )
                 named["semantic"] = sem.total
                 self._add_dense_losses(named, output.segmentation, batch)
@@ -396,33 +444,50 @@ class Pano3DTask:
         named.update(dense_aux_losses(outputs, batch, self.config.losses.dense_aux))
 
     # ------------------------------------------------------------------ eval / export
-    def evaluate(self, model: nn.Module, device: torch.device) -> dict[str, float]:
-        """Validation losses (same step function, no gradient) over the validation scenes."""
+    def evaluate(self, model: nn.Module, device: torch.device, shard: EvalShard) -> EvalResult:
+        """Validation losses (same step function, no gradient, no collective) of this rank's
+        validation sequences; the trainer averages them over all sequences."""
         dataset = self.build_dataset("val")
-        totals: dict[str, float] = {}
-        with torch.no_grad():
-            for index in range(len(dataset)):
-                batch = _to_device(self.collate([dataset[index]]), device)
-                out = self.training_step(model, batch, step=10_000_000 + index)
-                for key, value in out.metrics.items():
-                    if key.startswith("loss_"):
-                        totals[f"val_{key}"] = totals.get(f"val_{key}", 0.0) + value / len(dataset)
-        return totals
+        result = EvalResult()
+        self._evaluating = True
+        try:
+            with torch.no_grad():
+                for index, weight in shard.items(len(dataset)):
+                    batch = _to_device(self.collate([dataset[index]]), device)
+                    out = self.training_step(model, batch, step=10_000_000 + index)
+                    losses = {f"val_{k}": v for k, v in out.metrics.items() if k.startswith("loss_")}
+                    result.add(losses, weight)
+        finally:
+            self._evaluating = False
+        return result
 
     def export(
         self, model: nn.Module, path: Path, dtype: torch.dtype | None = None, provenance: dict | None = None
     ) -> Path:
         """Write the trained Pano3D as a model folder (weights stored in `dtype`, e.g. bfloat16 for
         the phase checkpoints kept in git). An online model records its training resolution as
-        `img_size`, the resolution `pano3d predict` then resizes inputs to."""
+        `img_size` (the size of `train_transform`), the resolution `pano3d predict` then resizes to."""
         inner = model.module.model if hasattr(model, "module") else model.model
-        size = self.config.transform.size
+        size = self.train_transform().size
         if inner.config.backbone == "online" and size and max(size) % inner.patch_size == 0:
             inner.config.backbone_config = {**inner.config.backbone_config, "img_size": int(max(size))}
         folder = Path(path)
         if folder.suffix == ".safetensors":
             folder = folder.with_suffix("")
         return inner.save_pretrained(folder, dtype=dtype, provenance=provenance)
+
+
+_KIND_NAMES = {"online": "n online (MUSt3R)", "all_to_all": "n all-to-all (Pi3)"}
+
+
+def backbone_sizes(config: Pano3DConfig) -> str:
+    """'enc 1024-d x 24, dec 768-d x 12, patch 16, 512 px': the widths, depths and resolution."""
+    cfg = config.typed_backbone_config()
+    resolution = cfg.img_size if config.backbone == "online" else cfg.patch_size * cfg.pos_embed_grid
+    return (
+        f"enc {cfg.enc_embed_dim}-d x {cfg.enc_depth}, dec {cfg.dec_embed_dim}-d x {cfg.dec_depth}, "
+        f"patch {cfg.patch_size}, {resolution} px"
+    )
 
 
 def _loss_metrics(named: dict[str, torch.Tensor]) -> dict[str, float]:

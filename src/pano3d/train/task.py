@@ -36,6 +36,44 @@ class StepOutput:
     losses: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class EvalShard:
+    """This process's share of the validation items under `torchrun` (rank r of K takes items
+    r, r + K, ...). Every rank gets the same number of items, ceil(n / K): the missing ones at the
+    end repeat item 0 with weight 0, so any collective inside a task's evaluation step is met by
+    every rank the same number of times and evaluation cannot deadlock."""
+
+    rank: int = 0
+    world_size: int = 1
+
+    def items(self, num_items: int) -> list[tuple[int, float]]:
+        """[(item index, weight 1 or 0)], the same length on every rank."""
+        per_rank = -(-num_items // self.world_size)
+        indices = (k * self.world_size + self.rank for k in range(per_rank))
+        return [(i, 1.0) if i < num_items else (0, 0.0) for i in indices]
+
+
+@dataclass
+class EvalResult:
+    """What `evaluate` returns for its shard: the weighted sum of each metric over its items and
+    the summed weight; the trainer adds these over ranks and logs sums / count."""
+
+    sums: dict[str, float] = field(default_factory=dict)
+    count: float = 0.0
+
+    def add(self, metrics: dict[str, float], weight: float = 1.0) -> None:
+        for key, value in metrics.items():
+            self.sums[key] = self.sums.get(key, 0.0) + weight * float(value)
+        self.count += weight
+
+
+def combine_eval_results(results: list[EvalResult]) -> dict[str, float]:
+    """Per-rank results -> metric means over all items (a metric missing on a rank counts 0 there)."""
+    count = sum(r.count for r in results)
+    keys = sorted({k for r in results for k in r.sums})
+    return {k: sum(r.sums.get(k, 0.0) for r in results) / count for k in keys} if count else {}
+
+
 @runtime_checkable
 class TrainingTask(Protocol):
     """Constructed as `TaskClass(options)`, `options` an instance of `TaskClass.config_class`
@@ -59,8 +97,10 @@ class TrainingTask(Protocol):
     def training_step(self, model: nn.Module, batch: Any, step: int) -> StepOutput:
         """Forward one batch (call `model(...)`, which may be DDP-wrapped) and return the loss."""
 
-    def evaluate(self, model: nn.Module, device: torch.device) -> dict[str, float]:
-        """Validation metrics (called on rank 0 only, with the unwrapped model in eval mode)."""
+    def evaluate(self, model: nn.Module, device: torch.device, shard: EvalShard) -> EvalResult:
+        """Validation metrics of this rank's items (`shard.items(len(val set))`), called on every
+        rank with the unwrapped model in eval mode under no_grad. It must not reduce across ranks
+        itself (the trainer does); steps that may (a loss's all-reduce) run once per shard item."""
 
     def export(self, model: nn.Module, path: Path) -> Path | None:
         """Write the trained model to `path` (rank 0, unwrapped model), atomically; return the path

@@ -21,7 +21,7 @@ from torch.utils.data import Dataset
 from pano3d.config import save_config
 from pano3d.errors import UserError
 from pano3d.train.optim import ParamGroupSpec, group_by_prefix
-from pano3d.train.task import Split, StepOutput
+from pano3d.train.task import EvalResult, EvalShard, Split, StepOutput
 from pano3d.utils.atomic import atomic_path
 
 
@@ -119,14 +119,20 @@ class ToyTask:
         accuracy = (logits.argmax(-1) == batch["label"]).float().mean()
         return StepOutput(loss, {"accuracy": float(accuracy)}, losses)
 
-    def evaluate(self, model: nn.Module, device: torch.device) -> dict[str, float]:
-        data = self.collate([s for s in ToyDataset(self.config, "val")])
+    def evaluate(self, model: nn.Module, device: torch.device, shard: EvalShard) -> EvalResult:
+        dataset = ToyDataset(self.config, "val")
+        items = shard.items(len(dataset))
+        result = EvalResult()
+        if not items:
+            return result
+        data = self.collate([dataset[i] for i, _ in items])
         with torch.no_grad():
             geometry, logits = model(data["x"].to(device), data["token"].to(device))
-        return {
-            "mse": float(F.mse_loss(geometry.float().cpu(), data["y"])),
-            "accuracy": float((logits.argmax(-1).cpu() == data["label"]).float().mean()),
-        }
+        mse = (geometry.float().cpu() - data["y"]).square().mean(dim=1)
+        correct = (logits.argmax(-1).cpu() == data["label"]).float()
+        for k, (_, weight) in enumerate(items):
+            result.add({"mse": float(mse[k]), "accuracy": float(correct[k])}, weight)
+        return result
 
     def export(self, model: nn.Module, path: Path) -> Path:
         """`path` (safetensors weights) and `path` with suffix .json (the task config)."""

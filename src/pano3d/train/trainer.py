@@ -4,10 +4,10 @@
     result = Trainer(cfg, resume=True).fit()      # continue from the newest checkpoint, exactly
 
 Per step: forward under autocast (bf16 where supported), backward, total-norm clipping, AdamW,
-LR schedule. Rank 0 logs, evaluates and writes checkpoints; all ranks meet at barriers around
-checkpoints. Resume restores weights, optimiser, scheduler, each rank's RNG states and the data
-position, so the resumed run computes the same updates as an uninterrupted one (bit for bit on CPU
-with `deterministic: true`).
+LR schedule. Every rank evaluates its shard of the validation set; rank 0 logs and writes
+checkpoints; all ranks meet at barriers around checkpoints. Resume restores weights, optimiser,
+scheduler, each rank's RNG states and the data position, so the resumed run computes the same
+updates as an uninterrupted one (bit for bit on CPU with `deterministic: true`).
 """
 
 from __future__ import annotations
@@ -42,11 +42,11 @@ from pano3d.train.checkpoint import (
 from pano3d.train.config import TrainConfig
 from pano3d.train.distributed import DistContext, ShardedBatchSampler, init_distributed, shutdown_distributed
 from pano3d.train.grad_norms import per_loss_grad_norms
-from pano3d.train.logging import RunLogger
+from pano3d.train.logging import RunLogger, console
 from pano3d.train.optim import build_optimizer, parameters_of_group
 from pano3d.train.schedule import build_scheduler
 from pano3d.train.stop import StopRequest, TrainingStopped
-from pano3d.train.task import StepOutput, TrainingTask
+from pano3d.train.task import EvalShard, StepOutput, TrainingTask, combine_eval_results
 from pano3d.train.tasks import build_task
 
 
@@ -169,6 +169,10 @@ class Trainer:
         state = TrainState()
         if checkpoint is not None:
             state = self._restore(checkpoint, model, optimizer, scheduler, ctx)
+            console(
+                f"resuming {self.run_dir} at step {state.step} of {cfg.steps} from {checkpoint} "
+                f"(epoch {state.epoch}, batch {state.batch_in_epoch})"
+            )
         elif ctx.is_main:
             save_config(cfg, self.run_dir / "config.yaml")
 
@@ -342,17 +346,21 @@ class Trainer:
         ctx.barrier()
 
     def _evaluate(self, model, ctx: DistContext, precision, logger: RunLogger, step: int) -> dict[str, float]:
-        """Rank 0 evaluates; RNG states are put back so evaluation never changes training."""
-        metrics: dict[str, float] = {}
-        if ctx.is_main:
-            rng = capture_rng_state()
-            model.eval()
-            with torch.no_grad(), precision.autocast():
-                metrics = self.task.evaluate(model, ctx.device)
-            model.train()
-            restore_rng_state(rng)
-            logger.log("eval", step, metrics)
-        ctx.barrier()
+        """Every rank evaluates its shard of the validation set (the same number of items on each,
+        `EvalShard`), then one all-gather combines them: no rank waits in a collective that
+        another never reaches. RNG states are put back so evaluation never changes training."""
+        rng = capture_rng_state()
+        model.eval()
+        with torch.no_grad(), precision.autocast():
+            result = self.task.evaluate(model, ctx.device, EvalShard(ctx.rank, ctx.world_size))
+        model.train()
+        restore_rng_state(rng)
+        results = [result]
+        if ctx.enabled:
+            results = [None] * ctx.world_size
+            dist.all_gather_object(results, result)
+        metrics = combine_eval_results(results)
+        logger.log("eval", step, metrics)
         return metrics
 
     def _export(self, model, ctx: DistContext) -> Path | None:
