@@ -1,4 +1,5 @@
-"""`pano3d synth OUT`: procedural multi-view panoptic scenes in a ScanNet-like layout."""
+"""`pano3d synth OUT [--layout scannet|scannetpp]`: procedural multi-view panoptic scenes, in pano3d's
+ScanNet-like layout or in the official ScanNet / ScanNet++ layouts the real-data readers take."""
 
 from __future__ import annotations
 
@@ -23,6 +24,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--format", choices=("png", "jpg"), default="png", help="colour image format (png = lossless)"
     )
     parser.add_argument("--no-mesh", action="store_true", help="skip the labelled mesh (.ply)")
+    parser.add_argument(
+        "--layout", choices=("pano3d", "scannet", "scannetpp"), default="pano3d",
+        help="pano3d (default; docs/data_format.md), scannet (SensReader export + label-filt/, split files, "
+        "label TSV) or scannetpp (PanSt3R's preprocessing + splits/): what task.options.real_data reads",
+    )
+    parser.add_argument(
+        "--val-scenes", type=int, default=1, help="--layout scannet / scannetpp: scenes in the val split"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -37,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
         image_format=args.format,
         mesh=not args.no_mesh,
         progress=not args.quiet,
+        layout=args.layout,
+        val_scenes=args.val_scenes,
     )
     print(f"wrote {len(names)} scene(s) to {args.out}")
     return 0

@@ -1,5 +1,6 @@
 """Write scenes in the ScanNet-like layout of docs/data_format.md: one `SceneData` (`write_scene`) or a
-whole dataset `OUT/scene_XXXX/` generated in parallel worker processes (`generate_dataset`)."""
+whole dataset `OUT/scene_XXXX/` generated in parallel worker processes (`generate_dataset`), also in
+the official ScanNet / ScanNet++ layouts of `layouts.py` (`layout=`)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pano3d.data.io import DEPTH_SCALE, write_jpeg, write_matrix_txt, write_ply, write_png
+from pano3d.data.synth import layouts
 from pano3d.data.synth.generate import SceneData, generate_scene, scene_seed
 from pano3d.errors import UserError
 from pano3d.utils.atomic import atomic_dir, check_writable_dir
@@ -111,15 +113,22 @@ class _SceneJob:
     image_format: str
     mesh: bool
     threads: int | None = None  # render threads per scene (1 when worker processes run in parallel)
+    layout: str = "pano3d"
 
 
 def scene_name(index: int) -> str:
-    return f"scene_{index:04d}"
+    return layouts.scene_name("pano3d", index)
 
 
 def _generate_one(job: _SceneJob, index: int) -> str:
-    name = scene_name(index)
+    name = layouts.scene_name(job.layout, index)
     scene = generate_scene(scene_seed(job.seed, index), job.frames, job.size, name=name, threads=job.threads)
+    if job.layout == "scannet":
+        layouts.write_scannet_scene(scene, Path(job.out) / name)
+        return name
+    if job.layout == "scannetpp":
+        layouts.write_scannetpp_scene(scene, Path(job.out) / name)
+        return name
     write_scene(
         scene,
         Path(job.out) / name,
@@ -146,20 +155,29 @@ def generate_dataset(
     image_format: Literal["png", "jpg"] = "png",
     mesh: bool = True,
     progress: bool = True,
+    layout: Literal["pano3d", "scannet", "scannetpp"] = "pano3d",
+    val_scenes: int = 1,
 ) -> list[str]:
     """Write `out/scene_0000 .. scene_{scenes-1}`; scene i uses seed `scene_seed(seed, i)`, so the bytes
-    do not depend on `workers`. size is (width, height). Returns the scene folder names."""
+    do not depend on `workers`. size is (width, height). Returns the scene folder names.
+
+    layout "scannet" / "scannetpp" writes the official layouts of `layouts.py` instead (JPEG colour, no
+    mesh) with their split files, the last `val_scenes` scenes in the validation split."""
     if scenes < 1:
         raise UserError(f"--scenes must be >= 1, got {scenes}")
     if workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
     if frames < 1:
         raise UserError(f"--frames must be >= 1, got {frames}")
+    if layout not in layouts.LAYOUTS:
+        raise UserError(f"--layout {layout!r}: allowed layouts are {', '.join(layouts.LAYOUTS)}")
+    if val_scenes < 1:
+        raise UserError(f"--val-scenes must be >= 1, got {val_scenes}")
     out = Path(out)
     _check_output(out)
     job = _SceneJob(
         str(out), int(seed), int(frames), (int(size[0]), int(size[1])), image_format, bool(mesh),
-        threads=None if workers == 1 else 1,
+        threads=None if workers == 1 else 1, layout=layout,
     )
     bar = tqdm(total=scenes, desc="scenes", unit="scene", disable=not progress)
     names = []
@@ -177,4 +195,5 @@ def generate_dataset(
                     bar.update()
     finally:
         bar.close()
+    layouts.write_dataset_files(out, layout, names, val_scenes)
     return sorted(names)
