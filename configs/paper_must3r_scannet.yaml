@@ -1,4 +1,4 @@
-# Paper-scale recipe (documented, not run here): Pano3D on MUSt3R (online memory), ScanNet 20 classes.
+# Paper-scale recipe (runs here at toy scale: docs/training.md): Pano3D on MUSt3R (online memory), ScanNet 20 classes.
 # Paper Sec. 4.1 / Appendix A: 8 accelerators × batch 1, AdamW, clip 1.0, 3000 warm-up steps then
 # multiplicative decay between 30 % and 95 % of training, 30k steps (50k for ScanNet200: set
 # task.options.real_data.dataset=scannet200, steps=50000), 384×512 images, 15-frame sequences from every
@@ -19,18 +19,32 @@ task:
     model: paper_must3r
     init_from: weights/must3r_512   # converted official backbone weights (pano3d convert)
     losses: {lambda_geo: 10.0}
-    real_data:                     # pano3d.data.real.RealDataConfig (proposed task option)
+    real_data:                     # pano3d.data.real.RealDataConfig; relative files are inside root
       dataset: scannet
-      root: data/scannet
-      split_file: data/scannet/scannetv2_train.txt
+      root: data/scannet           # SensReader exports + label-filt/ instance-filt/ (docs/data_format.md §5)
+      split_file: scannetv2_train.txt
       num_frames: 15
       min_stride: 1
       max_stride: 4
       scannet:
         classes: scannet20
         label_source: raw
-        label_map_tsv: data/scannet/scannetv2-labels.combined.tsv
+        label_map_tsv: scannetv2-labels.combined.tsv
         frame_step: 20
+    real_val_data:                 # validation (eval_every): the val split, same sampling
+      dataset: scannet
+      root: data/scannet
+      split_file: scannetv2_val.txt
+      num_frames: 15
+      min_stride: 1
+      max_stride: 4
+      scannet:
+        classes: scannet20
+        label_source: raw
+        label_map_tsv: scannetv2-labels.combined.tsv
+        frame_step: 20
+    # applies to real_data too: resize + random crop to 512x384 and colour jitter (validation: the same
+    # size, centre crop, no jitter); the exported model records 512 as its img_size
     transform: {size: [512, 384], crop: random, jitter: {brightness: 0.3, contrast: 0.3, saturation: 0.3}}
 optim:
   lr: 1.0e-4

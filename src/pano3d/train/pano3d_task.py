@@ -331,9 +331,9 @@ class Pano3DTask:
         real = self.config.real_data
         return real.transform if real is not None and real.transform is not None else self.config.transform
 
-    def real_val_transform(self) -> TransformConfig:
-        """Validation on real data: `real_val_data.transform` when given, else the training size
-        with a centre crop and no random augmentation (deterministic, at the trained resolution)."""
+    def val_transform(self) -> TransformConfig:
+        """Validation: `real_val_data.transform` when given, else the training size with a centre
+        crop and no random augmentation (deterministic, at the trained resolution)."""
         real = self.config.real_val_data
         if real is not None and real.transform is not None:
             return real.transform
@@ -343,7 +343,7 @@ class Pano3DTask:
     def build_dataset(self, split: Split) -> Dataset:
         real = self.config.real_data if split == "train" else self.config.real_val_data
         if real is not None:
-            transform = self.train_transform() if split == "train" else self.real_val_transform()
+            transform = self.train_transform() if split == "train" else self.val_transform()
             return build_real_dataset(dataclasses.replace(real, transform=transform))
         if split == "val" and self.config.real_data is not None:
             raise UserError("task.options.real_val_data is needed to evaluate a run on real data")
@@ -354,7 +354,7 @@ class Pano3DTask:
         return SequenceDataset.from_folder(
             root,
             sampler=self.config.sampler,
-            transform=self.config.transform if split == "train" else None,
+            transform=self.config.transform if split == "train" else self.val_transform(),
             sequences_per_scene=self.config.sequences_per_scene if split == "train" else 1,
         )
 

@@ -8,6 +8,7 @@ exactly (`pano3d.data.sampler`).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -23,6 +24,9 @@ from pano3d.errors import UserError
 
 @dataclass
 class RealDataConfig:
+    """A relative `split_file`, `scannet.label_map_tsv` or `scannetpp.semantics_root` is a path inside
+    `root` (as the official downloads place them), so a recipe moves to other data with `root` alone."""
+
     dataset: Literal["scannet", "scannet200", "scannetpp", "hypersim"] = "scannet"
     root: Path = Path("data/scannet")
     split_file: Path | None = None  # one scene name per line (e.g. scannetv2_train.txt); None = all
@@ -46,16 +50,22 @@ def read_split_file(path: Path) -> list[str]:
     return names
 
 
+def in_root(root: Path, path: Path | None) -> Path | None:
+    """`path` if absolute (or None), else `root / path`."""
+    return None if path is None else Path(root) / path
+
+
 def real_scenes(cfg: RealDataConfig) -> list:
     """The scene sources of `cfg.dataset` under `cfg.root` (optionally only the split's scenes)."""
-    names = read_split_file(cfg.split_file) if cfg.split_file is not None else None
+    names = read_split_file(in_root(cfg.root, cfg.split_file)) if cfg.split_file is not None else None
     if cfg.dataset in ("scannet", "scannet200"):
-        scannet = cfg.scannet
-        if cfg.dataset == "scannet200" and scannet.classes != "scannet200":
-            scannet = ScanNetConfig(**{**vars(scannet), "classes": "scannet200"})
+        classes = "scannet200" if cfg.dataset == "scannet200" else cfg.scannet.classes
+        tsv = in_root(cfg.root, cfg.scannet.label_map_tsv)
+        scannet = dataclasses.replace(cfg.scannet, classes=classes, label_map_tsv=tsv)
         return scannet_scenes(cfg.root, scannet, names)
     if cfg.dataset == "scannetpp":
-        return scannetpp_scenes(cfg.root, cfg.scannetpp, names)
+        semantics = in_root(cfg.root, cfg.scannetpp.semantics_root)
+        return scannetpp_scenes(cfg.root, dataclasses.replace(cfg.scannetpp, semantics_root=semantics), names)
     return hypersim_scenes(cfg.root, cfg.hypersim, names)
 
 
