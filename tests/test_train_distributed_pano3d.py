@@ -52,7 +52,8 @@ def _config(tmp_path, run: str, model: str, steps: int) -> dict:
         "deterministic": True, "threads": 1, "eval_every": 1,
         "task": {"name": "pano3d", "options": options}, "optim": {"lr": 1e-3},
         "schedule": {"warmup_steps": 0, "decay_factor": 1.0},  # constant LR: runs of 2 and 3 steps agree
-        "checkpoint": {"every": 1, "keep_last": 5}, "log": {"every": 1, "progress": False, "tensorboard": False},
+        "checkpoint": {"every": 1, "keep_last": 5},
+        "log": {"every": 1, "progress": False, "tensorboard": False},
     }  # fmt: skip
 
 
@@ -73,7 +74,8 @@ def test_two_processes_train_evaluate_resume_and_export_both_backbones(tmp_path)
         records = read_log(whole / "log.jsonl")
         evals = [r for r in records if r["kind"] == "eval"]
         assert [r["step"] for r in evals] == [1, 2, 3]
-        assert all(math.isfinite(r["val_loss_geometry"]) and math.isfinite(r["val_loss_semantic"]) for r in evals)
+        for key in ("val_loss_geometry", "val_loss_semantic"):
+            assert all(math.isfinite(r[key]) for r in evals), key
         assert [r["world_size"] for r in records if r["kind"] == "info"] == [2]
         assert [p.name for p in checkpoint_dirs(whole)][-1] == "step-00000003"
         resumed = [r for r in read_log(cut / "log.jsonl") if r["kind"] == "info"]
