@@ -52,7 +52,8 @@ def _train(recipe: str, overrides: list[str], processes: int = 1) -> subprocess.
         launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node",
                     str(processes), "-m", "pano3d"]  # fmt: skip
     command = [*launcher, "train", f"configs/{recipe}.yaml", *overrides]
-    return subprocess.run(command, env=subprocess_env(), cwd=REPO, capture_output=True, text=True, timeout=400)
+    env = subprocess_env()
+    return subprocess.run(command, env=env, cwd=REPO, capture_output=True, text=True, timeout=400)
 
 
 def _check_run(run_dir, recipe: str, result: subprocess.CompletedProcess) -> None:
@@ -65,7 +66,7 @@ def _check_run(run_dir, recipe: str, result: subprocess.CompletedProcess) -> Non
     size = RECIPES[recipe][2]
     if recipe == "paper_must3r_scannet":  # trained at 64x48, so that is the size predict uses
         assert config["config"]["backbone_config"]["img_size"] == max(size)
-    assert len(config["config"]["head"]["class_names"]) == (20 if "scannet" == RECIPES[recipe][0] else 100)
+    assert len(config["config"]["head"]["class_names"]) == (20 if RECIPES[recipe][0] == "scannet" else 100)
 
 
 @pytest.mark.slow
@@ -79,6 +80,7 @@ def test_paper_recipe_runs_at_toy_scale(inputs, tmp_path, recipe):
 @pytest.mark.slow
 def test_must3r_recipe_under_torchrun_with_two_processes(inputs, tmp_path):
     run_dir = tmp_path / "run"
-    result = _train("paper_must3r_scannet", toy_overrides("paper_must3r_scannet", inputs, run_dir), processes=2)
+    overrides = toy_overrides("paper_must3r_scannet", inputs, run_dir)
+    result = _train("paper_must3r_scannet", overrides, processes=2)
     _check_run(run_dir, "paper_must3r_scannet", result)
     assert [r["world_size"] for r in read_log(run_dir / "log.jsonl") if r["kind"] == "info"] == [2]
