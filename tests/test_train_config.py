@@ -71,3 +71,37 @@ def test_recipe_task_options_fit_the_pano3d_task_config(name):
         real = task_options.real_data
         assert isinstance(real, RealDataConfig)
         assert real.num_frames == 15 and real.max_stride == 4 and real.min_stride == 1
+
+
+def test_overrides_set_valid_keys_missing_from_the_file_and_list_every_valid_key():
+    cfg = load_config(TrainConfig, CONFIGS / "paper_pi3_scannetpp.yaml")
+    cfg.task.options["real_data"].pop("scannetpp")  # as a recipe that leaves the section out
+    cfg.task.options.pop("real_val_data")
+    changed = apply_overrides(cfg, [
+        "task.options.real_data.scannetpp.layout=nerfstudio", "task.options.real_val_data.root=/data/val",
+        "task.options.model_overrides.head.num_queries=7", "optim.groups.encoder.lr=3e-4", "optim.lr=3e-4",
+    ])  # fmt: skip
+    options = changed.task.options
+    assert options["real_data"]["scannetpp"] == {"layout": "nerfstudio"}
+    assert options["real_val_data"] == {"root": "/data/val"}
+    assert options["model_overrides"]["head"] == {"num_queries": 7}
+    assert changed.optim.groups["encoder"].lr == 3e-4 and changed.optim.lr == 3e-4  # YAML 1.1 `3e-4`
+    every_key = r"'task.options.real_data.scannetpp.layot'; allowed keys: depth_scale, device, frame_step, "
+    with pytest.raises(UserError, match=every_key + r"layout, semantics_root$"):
+        apply_overrides(cfg, ["task.options.real_data.scannetpp.layot=panst3r"])
+    with pytest.raises(UserError, match=r"'task.options.stages'; allowed keys: .*init_from, .*real_val_data"):
+        apply_overrides(cfg, ["task.options.stages=joint"])
+    with pytest.raises(UserError, match=r"'task.options.model_overrides.head.queries'; allowed keys: .*num_q"):
+        apply_overrides(cfg, ["task.options.model_overrides.head.queries=3"])
+    with pytest.raises(UserError, match="'steps' holds a value, not a section"):
+        apply_overrides(cfg, ["steps.x=1"])
+
+
+@pytest.mark.parametrize("name", ["paper_must3r_scannet", "paper_pi3_scannetpp"])
+def test_paper_recipes_validate_on_their_val_split_and_name_their_layout(name):
+    options = load_config(TrainConfig, CONFIGS / f"{name}.yaml").task.options
+    train, val = options["real_data"], options["real_val_data"]
+    assert train["dataset"] == val["dataset"] and train["root"] == val["root"]
+    assert "train" in train["split_file"] and "val" in val["split_file"]
+    if train["dataset"] == "scannetpp":
+        assert train["scannetpp"]["layout"] == val["scannetpp"]["layout"] == "panst3r"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+import torch
 
 from pano3d.layers import efficientnet_lite
 from pano3d.train.config import TrainConfig
@@ -154,3 +155,45 @@ def test_dense_stage_on_a_pool_lowers_the_dense_losses(tmp_path, encoder_only):
     assert _mean(dense_class[-6:]) < 0.8 * _mean(dense_class[:6]), dense_class
     assert ("loss_geometry" in records[-1]) is (not encoder_only)
     assert (result.export_path / "config.json").is_file()
+
+
+def test_transform_applies_to_real_data_and_validation_is_the_fixed_part(tmp_path):
+    from pano3d.data.synth.writer import generate_dataset
+    from pano3d.train.pano3d_task import Pano3DTask, Pano3DTaskConfig
+
+    generate_dataset(tmp_path, scenes=2, frames=4, size=(40, 30), layout="scannet", progress=False)
+    real = {"dataset": "scannet", "root": str(tmp_path), "num_frames": 3, "max_stride": 1,
+            "scannet": {"label_map_tsv": "scannetv2-labels.combined.tsv", "frame_step": 1}}  # fmt: skip
+    transform = {"size": [32, 16], "crop": "random", "jitter": {"brightness": 0.5}}
+    options = {"real_data": {**real, "split_file": "scannetv2_train.txt"}, "transform": transform,
+               "real_val_data": {**real, "split_file": "scannetv2_val.txt"}}  # fmt: skip
+    from pano3d.config import from_dict
+
+    task = Pano3DTask(from_dict(Pano3DTaskConfig, options))
+    train, val = task.build_dataset("train"), task.build_dataset("val")
+    assert train[0]["images"].shape == val[0]["images"].shape == (3, 3, 16, 32)
+    assert task.val_transform().crop == "center" and task.val_transform().jitter is None
+    assert torch.equal(val[0]["images"], task.build_dataset("val")[0]["images"])  # deterministic
+    assert val[0]["scene"] == "scene0001_00" and train[0]["scene"] == "scene0000_00"
+
+
+def test_init_from_refuses_another_backbone_kind_unless_told_and_says_what_it_takes(tmp_path, capsys):
+    from pano3d.config import from_dict
+    from pano3d.errors import UserError
+    from pano3d.train.pano3d_task import Pano3DTask, Pano3DTaskConfig
+
+    def task(**options):
+        base = {"text_encoder": "hash:32", "transform": {"size": [28, 28]}}
+        return Pano3DTask(from_dict(Pano3DTaskConfig, {**base, **options}))
+
+    folder = task(model="tiny_all_to_all").build_model().model.save_pretrained(tmp_path / "all_to_all")
+    with pytest.raises(UserError, match=r"all-to-all \(Pi3\) backbone, but model 'tiny' is an online"):
+        task(model="tiny", init_from=str(folder)).build_model()
+    capsys.readouterr()
+    model = task(model="tiny", init_from=str(folder), init_other_backbone=True).build_model().model
+    assert model.config.backbone == "all_to_all"
+    line = capsys.readouterr().err
+    assert f"init_from {folder}: all_to_all backbone with the folder's sizes (enc " in line
+    assert "patch 14" in line and "the preset 'tiny' has enc" in line
+    with pytest.raises(UserError, match=r"transform.size \[30, 28\]: .* patch size 14 \(e.g. \[28, 28\]\)"):
+        task(model="tiny_all_to_all", transform={"size": [30, 28]}).build_model()

@@ -41,7 +41,7 @@ def test_lr_follows_schedule_in_log(tmp_path):
     assert lrs[16] == pytest.approx(base / 4)  # and at 0.8 × 20
 
 
-def test_resume_from_a_middle_checkpoint_is_bit_exact(tmp_path):
+def test_resume_from_a_middle_checkpoint_is_bit_exact(tmp_path, capsys):
     full = toy_config(tmp_path / "full", steps=30, eval_every=7)
     Trainer(full).fit()
     # a second run folder holding only the step-20 checkpoint of the first, as if killed after it
@@ -50,8 +50,11 @@ def test_resume_from_a_middle_checkpoint_is_bit_exact(tmp_path):
     shutil.copytree(tmp_path / "full" / "checkpoints" / "step-00000020", partial / "step-00000020")
     with pytest.raises(UserError, match="already has checkpoints; pass --resume"):
         Trainer(toy_config(tmp_path / "partial", steps=30, eval_every=7)).fit()
+    capsys.readouterr()
     result = Trainer(toy_config(tmp_path / "partial", steps=30, eval_every=7), resume=True).fit()
     assert result.state.step == 30
+    console = capsys.readouterr().err  # the console says where the run continues from
+    assert f"resuming {tmp_path / 'partial'} at step 20 of 30 from " in console and "step-00000020" in console
     expected = load_weights(tmp_path / "full" / "model.safetensors")
     got = load_weights(tmp_path / "partial" / "model.safetensors")
     assert expected.keys() == got.keys()
