@@ -106,6 +106,19 @@ def load_model(name: str, device: str):
     return load_any(name, device)
 
 
+def geometry_only_options(model, options, name: str):
+    """A backbone-only folder has no trained segmentation head: --classes is refused, no segments kept."""
+    from dataclasses import replace
+
+    if not getattr(model, "geometry_only", False):
+        return options
+    if options.classes:
+        raise UserError(f"{name} holds only a backbone: it predicts geometry only (no trained segmentation "
+                        "head), so --classes cannot apply; train a Pano3D model from it (docs/training.md)")
+    sys.stderr.write(f"note: {name} holds only a backbone: it predicts geometry only (no segments)\n")
+    return replace(options, postprocess=replace(options.postprocess, object_threshold=1.0))
+
+
 def check_device(device: str) -> None:
     """UserError unless `device` is cpu, an available cuda device or mps."""
     import torch
@@ -182,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_streaming(args, options, start)
     frames = collect_inputs(args.inputs, every=args.every, fps=args.fps, max_frames=args.max_frames)
     model = load_model(args.model, args.device)
+    options = geometry_only_options(model, options, args.model)
     from pano3d.export.writer import ExportOptions, write_outputs
 
     export = ExportOptions(
@@ -224,6 +238,7 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
 
     frames = _stream_source(args)
     model = load_model(args.model, args.device)
+    options = geometry_only_options(model, options, args.model)
     if is_panst3r(model):
         from pano3d.inference.panst3r_adapter import PanSt3RAdapter
 

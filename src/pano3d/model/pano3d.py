@@ -75,6 +75,9 @@ class Pano3D(nn.Module):
         super().__init__()
         config.validate()
         self.config = config
+        # True for a model loaded from a backbone-only folder (`from_pretrained`): a fresh, untrained
+        # head, so it predicts geometry only (`pano3d predict` writes no segments and refuses --classes)
+        self.geometry_only = False
         self.backbone = backbone if backbone is not None else build_backbone(config)
         enc_dim, dec_dim = config.feature_dims()
         self.head = Pano3DHead(config.head, enc_dim, dec_dim)
@@ -313,7 +316,9 @@ class Pano3D(nn.Module):
             model = None if backbone_only else cls(config)
         if backbone_only:
             load_state_into(backbone, state, path)
-            return cls(config, backbone=backbone).to(device)
+            model = cls(config, backbone=backbone)
+            model.geometry_only = True  # its head is untrained: callers predict geometry only
+            return model.to(device)
         load_state_into(model, state, path)
         return model.to(device)
 
