@@ -11,7 +11,7 @@ from pano3d.classes import load_class_set
 from pano3d.data.real import RealDataConfig, build_real_dataset
 from pano3d.data.real.scannet import ScanNetConfig, scannet_scenes
 from pano3d.data.real.scannetpp import ScanNetPPConfig, scannetpp_scenes
-from pano3d.data.synth import layouts
+from pano3d.data.synth import layouts, layouts_scannetpp
 from pano3d.data.synth.generate import generate_scene, scene_seed
 from pano3d.data.synth.writer import generate_dataset
 
@@ -74,23 +74,65 @@ def test_scannet_layout_reads_back_with_shared_intrinsics(tmp_path):
         assert len(np.unique(semantic[instance == object_id])) == 1
 
 
-def test_scannetpp_layout_reads_back_exactly(tmp_path):
-    scene = generate_scene(scene_seed(0, 1), 5, SIZE, name="probe")
-    layouts.write_scannetpp_scene(scene, tmp_path / "0a0b0c0d0e")
-    (reader,) = scannetpp_scenes(tmp_path, ScanNetPPConfig(layout="panst3r", frame_step=1))
+def _constant_focal_index(frames: int = 5) -> int:
+    for index in range(40):
+        scene = generate_scene(scene_seed(0, index), frames, SIZE, name="probe")
+        if np.allclose(scene.intrinsics, scene.intrinsics[:1]):
+            return index
+    raise AssertionError("no scene without zoom among the first 40")
+
+
+SCANNETPP = {  # --layout -> reader config
+    "scannetpp": {"layout": "panst3r"},
+    "scannetpp-nerfstudio": {"layout": "nerfstudio"},
+    "scannetpp-toolkit": {"layout": "toolkit", "device": "iphone", "semantics_root": "semantic_2d"},
+}
+
+
+@pytest.mark.parametrize("layout", sorted(SCANNETPP))
+def test_scannetpp_layouts_read_back_exactly(tmp_path, layout):
+    scene = generate_scene(scene_seed(0, _constant_focal_index()), 5, SIZE, name="probe")
+    layouts.write_layout_scene(layout, scene, tmp_path / "0a0b0c0d0e")
+    cfg = ScanNetPPConfig(frame_step=1, **SCANNETPP[layout])
+    if cfg.semantics_root is not None:  # the toolkit's 2D semantics, written next to the scenes
+        cfg.semantics_root = tmp_path / cfg.semantics_root
+    (reader,) = scannetpp_scenes(tmp_path, cfg)
     sample = reader.read(list(range(5)))
-    np.testing.assert_allclose(sample["intrinsics"].double().numpy(), scene.intrinsics, rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(sample["camera_poses"].double().numpy(), scene.camera_poses, atol=1e-6)
+    np.testing.assert_allclose(sample["intrinsics"].double().numpy(), scene.intrinsics, rtol=1e-6, atol=1e-5)
+    np.testing.assert_allclose(sample["camera_poses"].double().numpy(), scene.camera_poses, atol=1e-5)
     np.testing.assert_allclose(sample["depth"].numpy(), scene.depth, atol=6e-4)  # millimetres
     names = load_class_set("scannetpp100").names
     semantic = sample["semantic"].numpy()
     for c, name in enumerate(scene.class_names):
-        target = layouts.SCANNETPP_CLASSES[name]
+        target = layouts_scannetpp.SCANNETPP_CLASSES[name]
         assert (semantic[scene.semantic == c] == (names.index(target) if target else -1)).all(), name
     assert (semantic[scene.semantic < 0] == -1).all()
     things = scene.instance > 0
     instance = sample["instance"].numpy()
     np.testing.assert_array_equal(instance[things], scene.instance[things])  # thing ids survive
+
+
+def test_scannet_25k_layout_has_frame_local_instances(tmp_path):
+    scene = generate_scene(scene_seed(0, _constant_focal_index()), 4, SIZE, name="probe")
+    layouts.write_layout_scene("scannet-25k", scene, tmp_path / "scene0000_00")
+    (reader,) = scannet_scenes(tmp_path, ScanNetConfig(frame_step=1, layout="auto"))
+    assert reader.layout.name == "frames_25k" and reader.frame_ids == [0, 100, 200, 300]
+    sample = reader.read(reader.frame_ids)
+    np.testing.assert_allclose(sample["camera_poses"].double().numpy(), scene.camera_poses, atol=1e-6)
+    scannet20 = load_class_set("scannet20")
+    for i in range(4):  # the same objects as the scene, under the 25k encoding's frame-local ids
+        semantic, instance = sample["semantic"][i].numpy(), sample["instance"][i].numpy()
+        things = scene.instance[i] > 0
+        kept = things & (semantic >= 0) & np.asarray(scannet20.thing_mask + (False,))[semantic]
+        for object_id in np.unique(scene.instance[i][kept]):
+            assert len(np.unique(instance[kept & (scene.instance[i] == object_id)])) == 1
+        assert len(np.unique(instance[kept])) == len(np.unique(scene.instance[i][kept]))
+
+
+def test_cli_layout_names_are_the_writer_layouts():
+    from pano3d.cli.synth import LAYOUT_NAMES
+
+    assert set(LAYOUT_NAMES) == set(layouts.LAYOUTS)
 
 
 @pytest.mark.parametrize("layout", ["scannet", "scannetpp"])

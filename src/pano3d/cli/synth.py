@@ -1,4 +1,4 @@
-"""`pano3d synth OUT [--layout scannet|scannetpp]`: procedural multi-view panoptic scenes, in pano3d's
+"""`pano3d synth OUT [--layout scannet|scannetpp|...]`: procedural multi-view panoptic scenes, in pano3d's
 ScanNet-like layout or in the official ScanNet / ScanNet++ layouts the real-data readers take."""
 
 from __future__ import annotations
@@ -8,6 +8,8 @@ import argparse
 from pano3d.data.synth.generate import parse_size
 from pano3d.data.synth.writer import generate_dataset
 
+# the --layout values (pano3d.data.synth.layouts.LAYOUTS, listed here to keep `--help` fast)
+LAYOUT_NAMES = ("pano3d", "scannet", "scannet-25k", "scannetpp", "scannetpp-toolkit", "scannetpp-nerfstudio")
 HELP = "generate procedural indoor scenes (RGB, depth, poses, semantic + instance labels, mesh)"
 
 
@@ -25,12 +27,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-mesh", action="store_true", help="skip the labelled mesh (.ply)")
     parser.add_argument(
-        "--layout", choices=("pano3d", "scannet", "scannetpp"), default="pano3d",
-        help="pano3d (default; docs/data_format.md), scannet (SensReader export + label-filt/, split files, "
-        "label TSV) or scannetpp (PanSt3R's preprocessing + splits/): what task.options.real_data reads",
+        "--layout", choices=LAYOUT_NAMES, default="pano3d",
+        help="pano3d (default; docs/data_format.md §1) or an official layout that task.options.real_data "
+        "reads: scannet (SensReader + label-filt/, splits, label TSV), scannet-25k, scannetpp (PanSt3R's "
+        "preprocessing), scannetpp-toolkit (iPhone), scannetpp-nerfstudio (DSLR); docs/data_format.md §5",
     )
     parser.add_argument(
-        "--val-scenes", type=int, default=1, help="--layout scannet / scannetpp: scenes in the val split"
+        "--val-scenes", type=int, default=1, help="official layouts: scenes in the val split (default 1)"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 

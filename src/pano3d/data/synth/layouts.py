@@ -1,21 +1,19 @@
-"""Procedural scenes written in the official layouts that `pano3d.data.real` reads (`pano3d synth
---layout scannet | scannetpp`), so every recipe has a dataset it can run on without a download.
+"""Procedural scenes written in the official layouts that `pano3d.data.real` reads (`pano3d synth --layout`),
+so every recipe has a dataset it can run on without a download. ScanNet here, ScanNet++ in
+`layouts_scannetpp.py`; `LAYOUTS` maps each `--layout` to the reader's dataset and layout.
 
-* `scannet`: ScanNet's SensReader export with the 2D label images of one scene `OUT/sceneXXXX_00/`
-  (`color/<i>.jpg`, `depth/<i>.png` uint16 mm, `pose/<i>.txt`, `intrinsic/intrinsic_{color,depth}.txt`,
-  `label-filt/<i>.png` raw ScanNet category ids, `instance-filt/<i>.png` object ids); at `OUT/` the
-  split files `scannetv2_train.txt` / `scannetv2_val.txt` and `scannetv2-labels.combined.tsv` (the rows of
-  the procedural classes: raw id -> NYU40 id). ScanNet shares one K per scene: frames of a scene that
-  zooms are resampled to its longest focal length (a centred magnification, so no pixel is invented).
-* `scannetpp`: PanSt3R's ScanNet++ preprocessing of one scene `OUT/<10 hex digits>/`
-  (`scene_metadata.npz`, `images/DSCxxxxx.jpg`, `depth/DSCxxxxx.png` uint16 mm, `panoptic/DSCxxxxx.png`
-  with id = R + 256 G + 256² B = instance * 256 + top-100 class, 0 = none); the split files
-  `OUT/splits/nvs_sem_train.txt` / `nvs_sem_val.txt`.
+* `scannet` (reader layout `sensreader`): ScanNet's SensReader export with the 2D label images, one scene
+  `OUT/sceneXXXX_00/` (`color/<i>.jpg`, `depth/<i>.png` uint16 mm, `pose/<i>.txt`,
+  `intrinsic/intrinsic_{color,depth}.txt`, `label-filt/<i>.png` raw ScanNet category ids,
+  `instance-filt/<i>.png` object ids); at `OUT/` the split files `scannetv2_train.txt` /
+  `scannetv2_val.txt` and `scannetv2-labels.combined.tsv` (the rows of the procedural classes).
+* `scannet-25k` (`frames_25k`): the benchmark's `scannet_frames_25k` subset (6-digit names, K at the
+  scene root, NYU40 labels, frame-local instance ids), same files at `OUT/`.
 
-The procedural classes map to the dataset's own by name (`SCANNET_CLASSES`, `SCANNETPP_CLASSES`); a class
-without a counterpart (the rug in ScanNet++'s top-100) is written as unannotated. Stuff pixels get an
-object id too (one per stuff class and scene), as in the real annotations, where every segment belongs
-to an object; the readers keep instance ids for thing classes only.
+ScanNet shares one K per scene: frames of a scene that zooms are re-imaged at its longest focal
+length (a centred magnification, so no pixel is invented). The procedural classes map to ScanNet's by
+name (`SCANNET_CLASSES`). Stuff pixels get an object id too (one per stuff class and scene), as in the
+real annotations, where every segment belongs to an object; the readers keep ids of thing classes only.
 """
 
 from __future__ import annotations
@@ -24,13 +22,18 @@ from pathlib import Path
 
 import numpy as np
 
-from pano3d.classes import load_class_set
 from pano3d.data.io import DEPTH_SCALE, write_jpeg, write_matrix_txt, write_png
 from pano3d.data.synth.classes import CLASS_NAMES
 from pano3d.data.synth.generate import SceneData
 from pano3d.utils.atomic import atomic_dir, atomic_write_text
 
-LAYOUTS = ("pano3d", "scannet", "scannetpp")
+# `pano3d synth --layout` value -> (dataset, reader layout) of `pano3d.data.real`
+LAYOUTS = {
+    "pano3d": ("synth", "pano3d"), "scannet": ("scannet", "sensreader"),
+    "scannet-25k": ("scannet", "frames_25k"),
+    "scannetpp": ("scannetpp", "panst3r"), "scannetpp-toolkit": ("scannetpp", "toolkit"),
+    "scannetpp-nerfstudio": ("scannetpp", "nerfstudio"),
+}  # fmt: skip
 # synth class -> (raw ScanNet category id, raw name, NYU40 id, NYU40 name); raw ids / names are ScanNet200's
 SCANNET_CLASSES: dict[str, tuple[int, str, int, str]] = {
     "wall": (1, "wall", 1, "wall"), "floor": (3, "floor", 2, "floor"),
@@ -42,19 +45,15 @@ SCANNET_CLASSES: dict[str, tuple[int, str, int, str]] = {
     "monitor": (19, "monitor", 40, "otherprop"), "plant": (40, "plant", 40, "otherprop"),
     "toilet": (17, "toilet", 33, "toilet"), "sink": (14, "sink", 34, "sink"),
 }  # fmt: skip
-# synth class -> ScanNet++ top-100 class name (None = not in the top 100: unannotated)
-SCANNETPP_CLASSES: dict[str, str | None] = {
-    **{name: name for name in CLASS_NAMES}, "rug": None, "lamp": "table lamp",
-}
 TSV_HEADER = "id\traw_category\tcategory\tcount\tnyu40id\tnyu40class\n"
-PANOPTIC_CLS_SEP = 256  # PanSt3R's default cls_sep
 
 
 def scene_name(layout: str, index: int) -> str:
     """Folder name of scene `index`: ScanNet's `sceneXXXX_00`, ScanNet++'s 10 hex digits."""
-    if layout == "scannet":
+    dataset = LAYOUTS[layout][0]
+    if dataset == "scannet":
         return f"scene{index:04d}_00"
-    if layout == "scannetpp":
+    if dataset == "scannetpp":
         return f"{index:010x}"
     return f"scene_{index:04d}"
 
@@ -137,34 +136,44 @@ def write_scannet_scene(scene: SceneData, folder: str | Path, jpeg_quality: int 
     return Path(folder)
 
 
-def panoptic_rgb(semantic: np.ndarray, objects: np.ndarray) -> np.ndarray:
-    """(H, W) top-100 index (-1 = none) and object id -> PanSt3R's id2rgb of instance * 256 + class."""
-    ids = np.where(semantic >= 0, objects * PANOPTIC_CLS_SEP + semantic, 0).astype(np.int64)
-    return np.stack([ids % 256, ids // 256 % 256, ids // 65536], axis=-1).astype(np.uint8)
-
-
-def write_scannetpp_scene(scene: SceneData, folder: str | Path, jpeg_quality: int = 95) -> Path:
-    """`scene` as PanSt3R's preprocessed ScanNet++ DSLR scene (`scene_metadata.npz` ...), atomically."""
-    names = load_class_set("scannetpp100").names
-    index = _lookup([names.index(n) if (n := SCANNETPP_CLASSES[c]) else -1 for c in scene.class_names])
-    index[-1] = -1  # unlabelled stays unlabelled
-    semantic = index[scene.semantic]
-    objects = np.where(semantic >= 0, object_ids(scene), 0)
-    stems = [f"DSC{i:05d}" for i in range(len(scene.images))]
-    colmap_k = scene.intrinsics.copy()
-    colmap_k[:, :2, 2] += 0.5  # COLMAP's pixel-centre convention
+def write_scannet_25k_scene(scene: SceneData, folder: str | Path, jpeg_quality: int = 95) -> Path:
+    """`scene` as a scene of `scannet_frames_25k` (frames named 100·i with 6 digits, K at the scene root,
+    uint8 NYU40 labels, uint16 instances NYU40 · 1000 + k with k counting that label's objects in the
+    frame, in the order of their object ids, as BenchmarkScripts/2d_helpers writes them), atomically."""
+    nyu40 = _lookup([SCANNET_CLASSES[name][2] for name in scene.class_names])
+    k, frames = shared_intrinsics_frames(scene)
     with atomic_dir(folder) as tmp:
-        for sub in ("images", "depth", "panoptic"):
+        for sub in ("color", "depth", "pose", "label", "instance"):
             (tmp / sub).mkdir()
-        for i, stem in enumerate(stems):
-            write_jpeg(tmp / "images" / f"{stem}.jpg", scene.images[i], jpeg_quality)
-            write_png(tmp / "depth" / f"{stem}.png", _depth_mm(scene.depth[i]))
-            write_png(tmp / "panoptic" / f"{stem}.png", panoptic_rgb(semantic[i], objects[i]))
-        np.savez(
-            tmp / "scene_metadata.npz", trajectories=scene.camera_poses.astype(np.float64),
-            intrinsics=colmap_k, images=np.array(stems), pairs=np.zeros((0, 3)), cls_sep=PANOPTIC_CLS_SEP,
-        )  # fmt: skip
+        write_matrix_txt(tmp / "intrinsics_color.txt", _k4(k))
+        write_matrix_txt(tmp / "intrinsics_depth.txt", _k4(k))
+        for i, frame in enumerate(frames):
+            stem = f"{100 * i:06d}"
+            label = nyu40[frame["semantic"]]
+            instance = np.zeros(label.shape, np.uint16)
+            for value in np.unique(label[label > 0]):
+                ids = np.unique(frame["objects"][(label == value) & (frame["objects"] > 0)])
+                for count, object_id in enumerate(ids, start=1):
+                    instance[(label == value) & (frame["objects"] == object_id)] = value * 1000 + count
+            write_jpeg(tmp / "color" / f"{stem}.jpg", frame["rgb"], jpeg_quality)
+            write_png(tmp / "depth" / f"{stem}.png", _depth_mm(frame["depth"]))
+            write_png(tmp / "label" / f"{stem}.png", label.astype(np.uint8))
+            write_png(tmp / "instance" / f"{stem}.png", instance)
+            write_matrix_txt(tmp / "pose" / f"{stem}.txt", scene.camera_poses[i])
     return Path(folder)
+
+
+def write_layout_scene(layout: str, scene: SceneData, folder: str | Path) -> Path:
+    """`scene` in the official layout `layout` (a key of `LAYOUTS` other than pano3d)."""
+    from pano3d.data.synth import layouts_scannetpp
+
+    writers = {
+        "scannet": write_scannet_scene, "scannet-25k": write_scannet_25k_scene,
+        "scannetpp": layouts_scannetpp.write_panst3r_scene,
+        "scannetpp-toolkit": layouts_scannetpp.write_toolkit_scene,
+        "scannetpp-nerfstudio": layouts_scannetpp.write_nerfstudio_scene,
+    }  # fmt: skip
+    return writers[layout](scene, folder)
 
 
 def scannet_label_tsv(class_names: list[str] | tuple[str, ...] = CLASS_NAMES) -> str:
@@ -188,14 +197,11 @@ def write_dataset_files(out: str | Path, layout: str, names: list[str], val_scen
     """The files next to the scenes that the readers / recipes need: split lists (and ScanNet's TSV)."""
     out = Path(out)
     train, val = split_names(sorted(names), val_scenes)
-    if layout == "scannet":
+    if LAYOUTS[layout][0] == "scannet":
         atomic_write_text(out / "scannetv2_train.txt", "\n".join(train) + "\n")
         atomic_write_text(out / "scannetv2_val.txt", "\n".join(val) + "\n")
         atomic_write_text(out / "scannetv2-labels.combined.tsv", scannet_label_tsv())
-    elif layout == "scannetpp":
+    elif LAYOUTS[layout][0] == "scannetpp":
         (out / "splits").mkdir(exist_ok=True)
         atomic_write_text(out / "splits" / "nvs_sem_train.txt", "\n".join(train) + "\n")
         atomic_write_text(out / "splits" / "nvs_sem_val.txt", "\n".join(val) + "\n")
-
-
-__all__ = ["LAYOUTS", "scene_name", "write_dataset_files", "write_scannet_scene", "write_scannetpp_scene"]

@@ -123,11 +123,8 @@ def scene_name(index: int) -> str:
 def _generate_one(job: _SceneJob, index: int) -> str:
     name = layouts.scene_name(job.layout, index)
     scene = generate_scene(scene_seed(job.seed, index), job.frames, job.size, name=name, threads=job.threads)
-    if job.layout == "scannet":
-        layouts.write_scannet_scene(scene, Path(job.out) / name)
-        return name
-    if job.layout == "scannetpp":
-        layouts.write_scannetpp_scene(scene, Path(job.out) / name)
+    if job.layout != "pano3d":
+        layouts.write_layout_scene(job.layout, scene, Path(job.out) / name)
         return name
     write_scene(
         scene,
@@ -155,14 +152,14 @@ def generate_dataset(
     image_format: Literal["png", "jpg"] = "png",
     mesh: bool = True,
     progress: bool = True,
-    layout: Literal["pano3d", "scannet", "scannetpp"] = "pano3d",
+    layout: str = "pano3d",
     val_scenes: int = 1,
 ) -> list[str]:
     """Write `out/scene_0000 .. scene_{scenes-1}`; scene i uses seed `scene_seed(seed, i)`, so the bytes
     do not depend on `workers`. size is (width, height). Returns the scene folder names.
 
-    layout "scannet" / "scannetpp" writes the official layouts of `layouts.py` instead (JPEG colour, no
-    mesh) with their split files, the last `val_scenes` scenes in the validation split."""
+    layout: another key of `layouts.LAYOUTS` writes that official ScanNet / ScanNet++ layout instead
+    (JPEG colour, no mesh) with its split files, the last `val_scenes` scenes in the validation split."""
     if scenes < 1:
         raise UserError(f"--scenes must be >= 1, got {scenes}")
     if workers < 1:
