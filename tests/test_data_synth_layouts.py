@@ -13,7 +13,7 @@ from pano3d.data.real.scannet import ScanNetConfig, scannet_scenes
 from pano3d.data.real.scannetpp import ScanNetPPConfig, scannetpp_scenes
 from pano3d.data.synth import layouts, layouts_scannetpp
 from pano3d.data.synth.generate import generate_scene, scene_seed
-from pano3d.data.synth.writer import generate_dataset
+from pano3d.data.synth.writer import generate_dataset, write_layout_scene
 
 SIZE = (40, 30)
 
@@ -92,7 +92,7 @@ SCANNETPP = {  # --layout -> reader config
 @pytest.mark.parametrize("layout", sorted(SCANNETPP))
 def test_scannetpp_layouts_read_back_exactly(tmp_path, layout):
     scene = generate_scene(scene_seed(0, _constant_focal_index()), 5, SIZE, name="probe")
-    layouts.write_layout_scene(layout, scene, tmp_path / "0a0b0c0d0e")
+    write_layout_scene(layout, scene, tmp_path / "0a0b0c0d0e")
     cfg = ScanNetPPConfig(frame_step=1, **SCANNETPP[layout])
     if cfg.semantics_root is not None:  # the toolkit's 2D semantics, written next to the scenes
         cfg.semantics_root = tmp_path / cfg.semantics_root
@@ -114,7 +114,7 @@ def test_scannetpp_layouts_read_back_exactly(tmp_path, layout):
 
 def test_scannet_25k_layout_has_frame_local_instances(tmp_path):
     scene = generate_scene(scene_seed(0, _constant_focal_index()), 4, SIZE, name="probe")
-    layouts.write_layout_scene("scannet-25k", scene, tmp_path / "scene0000_00")
+    write_layout_scene("scannet-25k", scene, tmp_path / "scene0000_00")
     (reader,) = scannet_scenes(tmp_path, ScanNetConfig(frame_step=1, layout="auto"))
     assert reader.layout.name == "frames_25k" and reader.frame_ids == [0, 100, 200, 300]
     sample = reader.read(reader.frame_ids)

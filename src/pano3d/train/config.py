@@ -7,6 +7,7 @@ The trainer is generic; everything task-specific (model size, losses, data) live
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -120,13 +121,33 @@ class TaskConfig:
     name: TaskName = "toy"
     options: dict[str, Any] = field(default_factory=dict)  # validated by the task's own config class
     # `key=value` overrides of task.options.* are checked against the task's config class
-    OVERRIDE_TYPES: ClassVar[dict] = {"options": lambda data: _task_config_class(data.get("name", "toy"))}
+    OVERRIDE_TYPES: ClassVar[dict] = {"options": lambda data: _options_class(data.get("name", "toy"))}
 
 
-def _task_config_class(name: str) -> type:
-    from pano3d.train.tasks import task_class
+def _options_class(task_name: str) -> type:
+    return task_class(task_name).config_class
 
-    return task_class(name).config_class
+
+# task name -> (module, class), imported lazily; "pano3d" is the Pano3D task (model + losses + data)
+TASKS: dict[str, tuple[str, str]] = {
+    "toy": ("pano3d.train.toy_task", "ToyTask"),
+    "pano3d": ("pano3d.train.pano3d_task", "Pano3DTask"),
+}
+
+
+def task_class(name: str) -> type:
+    """The task class `task.name` means (its module is imported on first use)."""
+    if name not in TASKS:
+        allowed = ", ".join(repr(n) for n in TASKS)
+        raise UserError(f"config key 'task.name': {name!r} is not allowed; allowed values: {allowed}")
+    module_name, class_name = TASKS[name]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name != module_name:
+            raise
+        raise UserError(f"task {name!r} is not available in this version (no {module_name})") from None
+    return getattr(module, class_name)
 
 
 @dataclass

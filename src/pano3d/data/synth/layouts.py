@@ -163,19 +163,6 @@ def write_scannet_25k_scene(scene: SceneData, folder: str | Path, jpeg_quality: 
     return Path(folder)
 
 
-def write_layout_scene(layout: str, scene: SceneData, folder: str | Path) -> Path:
-    """`scene` in the official layout `layout` (a key of `LAYOUTS` other than pano3d)."""
-    from pano3d.data.synth import layouts_scannetpp
-
-    writers = {
-        "scannet": write_scannet_scene, "scannet-25k": write_scannet_25k_scene,
-        "scannetpp": layouts_scannetpp.write_panst3r_scene,
-        "scannetpp-toolkit": layouts_scannetpp.write_toolkit_scene,
-        "scannetpp-nerfstudio": layouts_scannetpp.write_nerfstudio_scene,
-    }  # fmt: skip
-    return writers[layout](scene, folder)
-
-
 def scannet_label_tsv(class_names: list[str] | tuple[str, ...] = CLASS_NAMES) -> str:
     """The rows of `scannetv2-labels.combined.tsv` for the procedural classes (same columns as ScanNet's)."""
     rows = [TSV_HEADER]

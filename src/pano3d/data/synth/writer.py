@@ -15,7 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pano3d.data.io import DEPTH_SCALE, write_jpeg, write_matrix_txt, write_ply, write_png
-from pano3d.data.synth import layouts
+from pano3d.data.synth import layouts, layouts_scannetpp
 from pano3d.data.synth.generate import SceneData, generate_scene, scene_seed
 from pano3d.errors import UserError
 from pano3d.utils.atomic import atomic_dir, check_writable_dir
@@ -124,7 +124,7 @@ def _generate_one(job: _SceneJob, index: int) -> str:
     name = layouts.scene_name(job.layout, index)
     scene = generate_scene(scene_seed(job.seed, index), job.frames, job.size, name=name, threads=job.threads)
     if job.layout != "pano3d":
-        layouts.write_layout_scene(job.layout, scene, Path(job.out) / name)
+        write_layout_scene(job.layout, scene, Path(job.out) / name)
         return name
     write_scene(
         scene,
@@ -134,6 +134,17 @@ def _generate_one(job: _SceneJob, index: int) -> str:
         extra_meta={"dataset_seed": job.seed, "index": index},
     )
     return name
+
+
+def write_layout_scene(layout: str, scene: SceneData, folder: str | Path) -> Path:
+    """`scene` in the official layout `layout` (a key of `layouts.LAYOUTS` other than pano3d)."""
+    writers = {
+        "scannet": layouts.write_scannet_scene, "scannet-25k": layouts.write_scannet_25k_scene,
+        "scannetpp": layouts_scannetpp.write_panst3r_scene,
+        "scannetpp-toolkit": layouts_scannetpp.write_toolkit_scene,
+        "scannetpp-nerfstudio": layouts_scannetpp.write_nerfstudio_scene,
+    }  # fmt: skip
+    return writers[layout](scene, folder)
 
 
 def _check_output(out: Path) -> None:
