@@ -101,6 +101,8 @@ class Pano3DTaskConfig:
     reset_confidence: at step 0, zero the pointmap head's confidence channel (C = 2 everywhere), so
         that a confidence stuck at its floor in init_from can learn again (`LinearPointmapHead`).
     text_encoder / text_template: the text space of the class matrix C (see pano3d.text).
+    real_data / real_val_data: train / validate on a real dataset instead of train_data / val_data;
+        `transform` applies to real data too (`train_transform`, `val_transform`).
     """
 
     stage: Stage = "joint"
