@@ -66,7 +66,7 @@ def object_ids(scene: SceneData) -> np.ndarray:
     return np.where(scene.instance > 0, scene.instance, stuff).astype(np.int64)
 
 
-def _lookup(values: list[int]) -> np.ndarray:
+def class_lookup(values: list[int]) -> np.ndarray:
     """synth index -> value, with index -1 (unlabelled) -> the last entry, 0."""
     return np.asarray([*values, 0], dtype=np.int64)
 
@@ -108,7 +108,8 @@ def _resample_to(maps: dict[str, np.ndarray], k_from: np.ndarray, k_to: np.ndarr
     return out
 
 
-def _depth_mm(depth: np.ndarray) -> np.ndarray:
+def depth_mm(depth: np.ndarray) -> np.ndarray:
+    """z-depth in metres -> uint16 millimetres as the depth PNGs store it (0 = invalid)."""
     return np.clip(np.round(depth * DEPTH_SCALE), 0, 65535).astype(np.uint16)
 
 
@@ -120,7 +121,7 @@ def _k4(k: np.ndarray) -> np.ndarray:
 
 def write_scannet_scene(scene: SceneData, folder: str | Path, jpeg_quality: int = 95) -> Path:
     """`scene` as a ScanNet SensReader export with `label-filt/` / `instance-filt/`, atomically."""
-    raw = _lookup([SCANNET_CLASSES[name][0] for name in scene.class_names])
+    raw = class_lookup([SCANNET_CLASSES[name][0] for name in scene.class_names])
     k, frames = shared_intrinsics_frames(scene)
     with atomic_dir(folder) as tmp:
         for sub in ("color", "depth", "pose", "intrinsic", "label-filt", "instance-filt"):
@@ -129,7 +130,7 @@ def write_scannet_scene(scene: SceneData, folder: str | Path, jpeg_quality: int 
         write_matrix_txt(tmp / "intrinsic" / "intrinsic_depth.txt", _k4(k))
         for i, frame in enumerate(frames):
             write_jpeg(tmp / "color" / f"{i}.jpg", frame["rgb"], jpeg_quality)
-            write_png(tmp / "depth" / f"{i}.png", _depth_mm(frame["depth"]))
+            write_png(tmp / "depth" / f"{i}.png", depth_mm(frame["depth"]))
             write_png(tmp / "label-filt" / f"{i}.png", raw[frame["semantic"]].astype(np.uint16))
             write_png(tmp / "instance-filt" / f"{i}.png", frame["objects"].astype(np.uint16))
             write_matrix_txt(tmp / "pose" / f"{i}.txt", scene.camera_poses[i])
@@ -140,7 +141,7 @@ def write_scannet_25k_scene(scene: SceneData, folder: str | Path, jpeg_quality: 
     """`scene` as a scene of `scannet_frames_25k` (frames named 100·i with 6 digits, K at the scene root,
     uint8 NYU40 labels, uint16 instances NYU40 · 1000 + k with k counting that label's objects in the
     frame, in the order of their object ids, as BenchmarkScripts/2d_helpers writes them), atomically."""
-    nyu40 = _lookup([SCANNET_CLASSES[name][2] for name in scene.class_names])
+    nyu40 = class_lookup([SCANNET_CLASSES[name][2] for name in scene.class_names])
     k, frames = shared_intrinsics_frames(scene)
     with atomic_dir(folder) as tmp:
         for sub in ("color", "depth", "pose", "label", "instance"):
@@ -156,7 +157,7 @@ def write_scannet_25k_scene(scene: SceneData, folder: str | Path, jpeg_quality: 
                 for count, object_id in enumerate(ids, start=1):
                     instance[(label == value) & (frame["objects"] == object_id)] = value * 1000 + count
             write_jpeg(tmp / "color" / f"{stem}.jpg", frame["rgb"], jpeg_quality)
-            write_png(tmp / "depth" / f"{stem}.png", _depth_mm(frame["depth"]))
+            write_png(tmp / "depth" / f"{stem}.png", depth_mm(frame["depth"]))
             write_png(tmp / "label" / f"{stem}.png", label.astype(np.uint8))
             write_png(tmp / "instance" / f"{stem}.png", instance)
             write_matrix_txt(tmp / "pose" / f"{stem}.txt", scene.camera_poses[i])

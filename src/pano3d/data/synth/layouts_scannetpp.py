@@ -33,7 +33,7 @@ from pano3d.data.real.frames import OPENGL_TO_OPENCV
 from pano3d.data.real.scannetpp_layouts import NS_WORLD
 from pano3d.data.synth.classes import CLASS_NAMES
 from pano3d.data.synth.generate import SceneData
-from pano3d.data.synth.layouts import _depth_mm, _lookup, object_ids, shared_intrinsics_frames
+from pano3d.data.synth.layouts import class_lookup, depth_mm, object_ids, shared_intrinsics_frames
 from pano3d.utils.atomic import atomic_dir
 
 # synth class -> ScanNet++ top-100 class name (None = not in the top 100: unannotated)
@@ -47,7 +47,7 @@ SEMANTICS_ROOT = "semantic_2d"  # where the toolkit layout's 2D semantics go, in
 def top100(scene: SceneData) -> tuple[np.ndarray, np.ndarray]:
     """(semantic (F, H, W) top-100 index, -1 = none; object ids (F, H, W), 0 where unannotated)."""
     names = load_class_set("scannetpp100").names
-    index = _lookup([names.index(n) if (n := SCANNETPP_CLASSES[c]) else -1 for c in scene.class_names])
+    index = class_lookup([names.index(n) if (n := SCANNETPP_CLASSES[c]) else -1 for c in scene.class_names])
     index[-1] = -1  # unlabelled stays unlabelled
     semantic = index[scene.semantic]
     return semantic, np.where(semantic >= 0, object_ids(scene), 0)
@@ -74,7 +74,7 @@ def write_panst3r_scene(scene: SceneData, folder: str | Path, jpeg_quality: int 
             (tmp / sub).mkdir()
         for i, stem in enumerate(stems):
             write_jpeg(tmp / "images" / f"{stem}.jpg", scene.images[i], jpeg_quality)
-            write_png(tmp / "depth" / f"{stem}.png", _depth_mm(scene.depth[i]))
+            write_png(tmp / "depth" / f"{stem}.png", depth_mm(scene.depth[i]))
             write_png(tmp / "panoptic" / f"{stem}.png", panoptic_rgb(semantic[i], objects[i]))
         np.savez(
             tmp / "scene_metadata.npz", trajectories=scene.camera_poses.astype(np.float64),
@@ -95,7 +95,7 @@ def write_nerfstudio_scene(scene: SceneData, folder: str | Path, jpeg_quality: i
         for i in range(len(scene.images)):
             stem = f"DSC{i:05d}"
             write_jpeg(dslr / "undistorted_images" / f"{stem}.JPG", scene.images[i], jpeg_quality)
-            write_png(dslr / "undistorted_depths" / f"{stem}.png", _depth_mm(scene.depth[i]))
+            write_png(dslr / "undistorted_depths" / f"{stem}.png", depth_mm(scene.depth[i]))
             write_png(dslr / "panoptic" / f"{stem}.png", panoptic_rgb(semantic[i], objects[i]))
             k = _colmap_k(scene.intrinsics[i])
             matrix = NS_WORLD @ scene.camera_poses[i] @ OPENGL_TO_OPENCV  # both are their own inverse
@@ -135,7 +135,7 @@ def write_toolkit_scene(scene: SceneData, folder: str | Path, jpeg_quality: int 
             values = " ".join(repr(float(v)) for v in (qw, qx, qy, qz, *t))
             lines += [f"{i + 1} {values} 1 {stem}.jpg", ""]
             write_jpeg(iphone / "rgb" / f"{stem}.jpg", maps[i]["rgb"], jpeg_quality)
-            write_png(iphone / "render_depth" / f"{stem}.png", _depth_mm(maps[i]["depth"]))
+            write_png(iphone / "render_depth" / f"{stem}.png", depth_mm(maps[i]["depth"]))
         (iphone / "colmap" / "images.txt").write_text("\n".join(lines) + "\n")
         labelled = objects > 0
         pairs = np.unique(np.stack([objects[labelled], semantic[labelled]]), axis=1).T  # (object, class)
@@ -143,7 +143,7 @@ def write_toolkit_scene(scene: SceneData, folder: str | Path, jpeg_quality: int 
         anno = {"segGroups": groups}
         (tmp / "scans").mkdir()
         (tmp / "scans" / "segments_anno.json").write_text(json.dumps(anno) + "\n", encoding="utf-8")
-    index = _lookup([names.index(n) if (n := SCANNETPP_CLASSES[c]) else -1 for c in scene.class_names])
+    index = class_lookup([names.index(n) if (n := SCANNETPP_CLASSES[c]) else -1 for c in scene.class_names])
     index[-1] = -1
     for sub in ("obj_ids", "semantics"):
         (semantics / sub).mkdir(parents=True, exist_ok=True)

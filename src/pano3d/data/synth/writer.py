@@ -78,8 +78,7 @@ def write_scene(
                 write_jpeg(tmp / "color" / f"{i}.jpg", scene.images[i], jpeg_quality)
             else:
                 write_png(tmp / "color" / f"{i}.png", scene.images[i])
-            depth_mm = np.clip(np.round(scene.depth[i] * DEPTH_SCALE), 0, 65535).astype(np.uint16)
-            write_png(tmp / "depth" / f"{i}.png", depth_mm)
+            write_png(tmp / "depth" / f"{i}.png", layouts.depth_mm(scene.depth[i]))
             write_png(tmp / "label" / f"{i}.png", (scene.semantic[i] + LABEL_OFFSET).astype(np.uint16))
             write_png(tmp / "instance" / f"{i}.png", scene.instance[i].astype(np.uint16))
             write_matrix_txt(tmp / "pose" / f"{i}.txt", scene.camera_poses[i])
