@@ -41,3 +41,19 @@ def test_both_recipes_name_their_training_commands(ship):
             assert step.startswith(("pano3d train configs/", "python training/"))
             named = next(word for word in step.split() if word.endswith((".yaml", ".py")))
             assert (SCRIPT.parents[1] / named).is_file()
+
+
+def test_an_uncommitted_tree_is_refused_before_anything_is_written(ship, tmp_path, monkeypatch):
+    import subprocess
+
+    root = tmp_path / "repo"
+    root.mkdir()
+    who = ["-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run(["git", "init", "-q"], cwd=root, check=True)
+    subprocess.run(["git", *who, "commit", "-q", "--allow-empty", "-m", "x"], cwd=root, check=True)
+    (root / "changed.py").write_text("x = 1\n")  # untracked: the tree is not committed code
+    monkeypatch.setattr(ship, "ROOT", root)
+    monkeypatch.setattr("sys.argv", ["ship", str(tmp_path / "model"), "--recipe", "v2"])
+    with pytest.raises(SystemExit, match="uncommitted"):
+        ship.main()
+    assert not (root / "src").exists() and not (root / "training").exists()

@@ -6,7 +6,8 @@
 
 The model is read from `MODEL` (a model folder, or a run folder holding `model/`). Writes
 `src/pano3d/weights/pano3d-synth-small/` (config.json with a "provenance" record: recipe, data
-seeds, commit; model.safetensors in bfloat16, loaded as float32) and copies the run's log and
+seeds, the commit of the code that built it: a tree with uncommitted changes is refused;
+model.safetensors in bfloat16, loaded as float32) and copies the run's log and
 resolved config (`--run-dir`, default MODEL) to `training/pano3d-synth-small/` for the curves in
 docs/results.md.
 
@@ -25,12 +26,12 @@ import argparse
 import datetime
 import json
 import shutil
-import subprocess
 from pathlib import Path
 
 import torch
 
 from pano3d.model import Pano3D, read_provenance
+from pano3d.utils.provenance import UncommittedSourceError, source_commit
 
 ROOT = Path(__file__).resolve().parents[1]
 NAME = "pano3d-synth-small"
@@ -65,19 +66,6 @@ RECIPES = {
 }
 
 
-def _commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True
-        ).stdout
-        return out.stdout.strip() + ("+uncommitted" if dirty.strip() else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def recommended_min_confidence(report: dict, drop: float, min_auroc: float) -> tuple[float, str]:
     """(threshold, why) from an IGGT eval report's aggregate confidence record."""
     record = report["aggregate"]["iggt"]["confidence"]
@@ -103,6 +91,10 @@ def main() -> None:
     parser.add_argument("--drop", type=float, default=0.1, help="fraction of the points min_confidence drops")
     parser.add_argument("--min-auroc", type=float, default=0.55)
     args = parser.parse_args()
+    try:  # shipped folders are built from committed code only, checked before any work
+        commit = source_commit(ROOT)
+    except UncommittedSourceError as exc:
+        raise SystemExit(f"ship_default_model: {exc}") from None
     folder = args.model / "model" if (args.model / "model" / "config.json").is_file() else args.model
     model = Pano3D.from_pretrained(folder)
     threshold, why = 1.0, "no eval report given: keep all points (1.0)"
@@ -121,7 +113,7 @@ def main() -> None:
         "last_phase_steps": args.steps,
         "min_confidence": why,
         "data_seeds": recipe["data_seeds"],
-        "commit": _commit(),
+        "commit": commit,
         "date": datetime.date.today().isoformat(),
         "weights_dtype": "bfloat16 (computed in float32)",
     }
