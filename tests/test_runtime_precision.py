@@ -1,4 +1,5 @@
 import contextlib
+import json
 import random
 
 import pytest
@@ -22,7 +23,7 @@ from pano3d.runtime.precision import (
     resolve_precision,
 )
 from pano3d.runtime.streams import configured_streams
-from pano3d.runtime.workload import model_workload
+from pano3d.runtime.workload import bucketed, model_workload
 
 CPU = torch.device("cpu")
 
@@ -78,7 +79,7 @@ def _all_candidates(monkeypatch) -> None:
 
 
 @pytest.mark.parametrize("seed", range(12))
-def test_auto_never_picks_a_candidate_its_probe_measured_slower(seed, monkeypatch):
+def test_the_probe_never_picks_a_candidate_it_measured_slower(seed, monkeypatch):
     if not (onednn_linear_supported() and blas_linear_supported() and int8_supported() and probe_bf16(CPU)):
         pytest.skip("needs oneDNN and numpy-BLAS linears, int8 and bf16 autocast on this CPU")
     _all_candidates(monkeypatch)
@@ -96,7 +97,8 @@ def test_auto_never_picks_a_candidate_its_probe_measured_slower(seed, monkeypatc
     if chosen.streams > 1:
         picked += "+streams"
     # nothing within its bound measured faster than the pick
-    errors = measure(model, model_workload(model, (4, 4), 2), list(cost), timer=FakeTimer(model, cost)).errors
+    probed = bucketed(model_workload(model, (4, 4), 2), precision_module.PROBE_BATCH)  # what the probe ran
+    errors = measure(model, probed, list(cost), timer=FakeTimer(model, cost)).errors
     for name, value in seconds.items():
         if errors[name] <= error_bound(name):
             assert seconds[picked] <= value, (picked, name, seconds)
@@ -135,7 +137,7 @@ def test_choice_respects_error_bounds():
 def test_fp32_kernels_and_int8_are_close_to_the_reference():
     model = TinyModel().eval()
     workload = model_workload(model, (4, 4), 2)
-    candidates = [c for c in cpu_candidates("auto", train=False) if not c.startswith("bf16")]
+    candidates = cpu_candidates("auto", train=False) + (["int8", "int8+streams"] if int8_supported() else [])
     result = measure(model, workload, candidates)
     assert result.errors["fp32"] == 0.0
     for kernel in ("fp32+onednn", "fp32+numpy", "fp32+streams", "fp32+numpy+streams"):
@@ -217,10 +219,50 @@ def test_bf16_probe_rejects_wrong_dtype(monkeypatch):
     assert probe_bf16(CPU) is False
 
 
-def test_cuda_auto_follows_is_bf16_supported(monkeypatch):
+def test_cuda_auto_is_fp32_for_inference_and_follows_is_bf16_supported_for_training(monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
     assert probe_bf16(torch.device("cuda")) is False
-    assert resolve_precision("auto", torch.device("cuda")).name == "fp32"
+    assert resolve_precision("auto", torch.device("cuda"), train=True).name == "fp32"
+    monkeypatch.setattr(precision_module, "probe_bf16", lambda device: True)
+    assert resolve_precision("auto", torch.device("cuda"), train=True).name == "bf16"
+    assert resolve_precision("auto", torch.device("cuda")).name == "fp32"  # inference: never silently
+
+
+def test_auto_inference_chooses_only_output_preserving_fp32_kernels(monkeypatch):
+    """`auto` = `fp32`: even where the probe would time int8 or bf16 fastest, they are opt-in."""
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    names = cpu_candidates("auto", train=False)
+    assert names == cpu_candidates("fp32", train=False)
+    assert all(name.startswith("fp32") for name in names)
+    model = TinyModel().eval()
+    fast = ("int8", "bf16")
+    cost = {c: (0.1 if c.startswith(fast) else 1.0 + ALL_CANDIDATES.index(c)) for c in ALL_CANDIDATES}
+    chosen = resolve_precision(
+        "auto", CPU, model=model, workload=model_workload(model, (4, 4), 2), timer=FakeTimer(model, cost)
+    )
+    assert (chosen.name, chosen.linears, chosen.dtype) == ("fp32", "mkl", None)
+    assert set(chosen.seconds) == set(names) and "int8" not in chosen.notes[0]
+
+
+def test_auto_is_one_choice_per_resolution_bucket_whatever_the_frame_count(monkeypatch):
+    """5 frames or 30, 9x16 or 10x10 patches: one probed workload, hence one choice and one cache key."""
+    seen = []
+    real = precision_module.probe
+    monkeypatch.setattr(
+        precision_module, "probe", lambda m, d, w, *a, **k: seen.append(w) or real(m, d, w, *a, **k)
+    )
+    model = TinyModel().eval()
+    cost = {c: 1.0 + ALL_CANDIDATES.index(c) for c in ALL_CANDIDATES}
+    chosen = set()
+    for grid, batch in (((9, 16), 5), ((9, 16), 8), ((10, 10), 30), ((11, 11), 1)):
+        workload = model_workload(model, grid, batch)
+        result = resolve_precision("auto", CPU, model=model, workload=workload, timer=FakeTimer(model, cost))
+        chosen.add((result.linears, result.streams))
+    assert len({json.dumps(w.signature()) for w in seen}) == 1 and len(chosen) == 1
+    assert seen[0].batch == precision_module.PROBE_BATCH and seen[0].grid == (11, 11)
+    other = model_workload(model, (32, 32), 5)  # a clearly larger resolution is a different bucket
+    resolve_precision("auto", CPU, model=model, workload=other, timer=FakeTimer(model, cost))
+    assert seen[-1].grid == (32, 32)
 
 
 def test_int8_without_a_quantized_engine_falls_back_to_fp32(monkeypatch):

@@ -1,3 +1,5 @@
+import json
+
 import pytest
 import torch
 from torch import nn
@@ -76,3 +78,16 @@ def test_resolve_measures_once_then_reads_the_cache(cache_file, monkeypatch):
     cache_file.write_text('{"damaged": ')  # a corrupt cache: measured again, no error
     precision_module.resolve_precision("auto", torch.device("cpu"), model=model, workload=workload)
     assert len(calls) == 2
+
+
+def test_a_new_frame_count_reads_the_cache(cache_file, monkeypatch):
+    """The probe runs once per model and resolution bucket, not once per number of frames."""
+    model = nn.Sequential(nn.Linear(16, 16)).eval()
+    calls = []
+    real = precision_module.measure
+    monkeypatch.setattr(precision_module, "measure", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(precision_module, "cpu_candidates", lambda requested, train: ["fp32", "fp32+onednn"])
+    for frames in (5, 8, 12, 30):
+        workload = model_workload(model, (9, 16), frames)
+        precision_module.resolve_precision("auto", torch.device("cpu"), model=model, workload=workload)
+    assert len(calls) == 1 and len(json.loads(cache_file.read_text())) == 1

@@ -1,24 +1,28 @@
-"""Precision of a run, chosen by measurement: fp32 (MKL, oneDNN or numpy-BLAS linears), bf16, int8.
+"""Precision of a run: fp32 (MKL, oneDNN or numpy-BLAS linears, chosen by measurement), bf16, int8.
 
 `resolve_precision(requested, device, model=...)` is the one place that decides, for inference
 (`Predictor`, `stream_predict`) and training (`Trainer`):
-- `fp32`: float32. On CPU inference the linear kernel (MKL sgemm, oneDNN or numpy's BLAS) is the
-  fastest of them on the model's real shapes (they compute the same function, ≤ 1e-5 apart).
-- `bf16`: bf16 autocast where it runs (else fp32 with a warning); oneDNN linears, prepacked.
-- `int8`: CPU inference only: dynamic int8 linears in the transformer blocks
-  (`pano3d.runtime.linear_modes`). Opt-in; `auto` takes it only where measured faster *and*
-  within its error bound.
-- `auto`: on CUDA bf16 where `torch.cuda.is_bf16_supported()`, else fp32. On CPU every candidate
-  that runs here (fp32 + MKL, fp32 + oneDNN, fp32 + numpy BLAS, bf16, and int8 for inference) is
-  timed on the model's own blocks at the run's shapes (`pano3d.runtime.workload`), and the fastest
-  one whose error against fp32 + MKL is within `ERROR_BOUNDS` wins. Training times forward +
-  backward, fp32 vs bf16.
+- `fp32`: float32. On CPU inference the linear kernel (MKL sgemm, oneDNN or numpy's BLAS, each
+  with or without frame streams) is the fastest of them on the model's real shapes; they compute
+  the same function (≤ 1e-5 apart), so the choice changes speed, not outputs.
+- `auto` (the default): for inference exactly `fp32`, on every device. A precision that changes
+  the outputs (bf16: 3e-3 to 9e-3 per block; int8: up to 3e-2, 0.1-0.2 % of pixel classes) is
+  never chosen silently: a researcher comparing two runs, two machines or two frame counts gets
+  the same labels. Training: on CPU fp32 vs bf16 autocast timed forward + backward (the faster
+  wins), on CUDA bf16 where `torch.cuda.is_bf16_supported()` (mixed-precision training; the
+  choice is in the training log).
+- `bf16`: opt-in; bf16 autocast where it runs (else fp32 with a warning); oneDNN linears, prepacked.
+- `int8`: opt-in, CPU inference only: dynamic int8 linears in the transformer blocks
+  (`pano3d.runtime.linear_modes`).
 
-A probe runs once per machine + software + model shape: the result is cached
-(`pano3d.runtime.probe_cache`, keyed by CPU model and flags, torch version, threads, the candidate
-list and the workload's shapes). The choice and every measured time go into `Precision.notes`
-(predictions' notes, the training log). Error = ||out - ref|| / ||ref|| over each probed item
-(a block's residual update, a linear's output); the probe's error is the maximum over items.
+The CPU kernel probe times the model's own blocks (`pano3d.runtime.workload`) at a fixed
+`PROBE_BATCH` frames per call and the run's patch grid rounded to a resolution bucket
+(`workload.bucketed`), so one model on one machine gets one choice per resolution bucket, whatever
+the number of frames. The result is cached (`pano3d.runtime.probe_cache`, keyed by CPU model and
+flags, torch version, threads, the candidate list and the bucketed workload): the probe runs once
+per machine + software + model + bucket. The choice and every measured time go into
+`Precision.notes` (predictions' notes, the training log). Error = ||out - ref|| / ||ref|| over
+each probed item (a block's residual update, a linear's output), the maximum over items.
 """
 
 from __future__ import annotations
@@ -39,14 +43,15 @@ from pano3d.layers.blas_linear import blas_label
 from pano3d.runtime import probe_cache
 from pano3d.runtime.linear_modes import float32_kernels, int8_supported, linear_mode
 from pano3d.runtime.streams import frame_streams
-from pano3d.runtime.workload import Workload, default_grid, item_runner, model_workload
+from pano3d.runtime.workload import Workload, bucketed, default_grid, item_runner, model_workload
 from pano3d.utils.machine import cpu_model_and_flags
 
 REQUESTS = ("auto", "fp32", "bf16", "int8")
-PROBE_VERSION = 3  # 3: candidates with frame streams
-# Largest probe error each candidate may have and still be chosen by `auto` (docs/performance.md):
+PROBE_VERSION = 4  # 3: candidates with frame streams; 4: bucketed workloads, auto = fp32 kernels
+# Largest probe error each candidate may have and still be chosen by the probe (docs/performance.md):
 # fp32 kernels must compute the same function; bf16 measured 3e-3 to 8e-3 per block; int8 is held
-# to the error that left the demo segmentation and depth unchanged (benchmarks/int8_accuracy.py).
+# to the error that left the demo segmentation and depth unchanged. Only fp32 kernels are probed
+# for inference (`auto` = `fp32`); bf16 and int8 stay in `choose`'s tables for training and tests.
 ERROR_BOUNDS = {"fp32": 1e-5, "fp32+onednn": 1e-5, "fp32+numpy": 1e-5, "bf16": 2e-2, "int8": 3e-2}
 LABELS = {
     "fp32": "fp32 (MKL linears)",
@@ -149,13 +154,8 @@ def cpu_candidates(requested: str, train: bool) -> list[str]:
     """The candidates a CPU run of `requested` chooses among (fp32 + MKL first: the reference)."""
     if train:
         return ["fp32", "bf16"] if requested == "auto" and probe_bf16(torch.device("cpu")) else ["fp32"]
-    names = ["fp32"]
-    if requested in ("auto", "fp32"):
-        names += [f"fp32+{kernel}" for kernel in float32_kernels() if kernel != "mkl"]
-    if requested == "auto" and int8_supported():
-        names.append("int8")
-    if requested == "auto" and probe_bf16(torch.device("cpu")):
-        names.append("bf16")
+    # inference: `auto` = `fp32`, the output-preserving kernels only (bf16 / int8 are opt-in)
+    names = ["fp32"] + [f"fp32+{kernel}" for kernel in float32_kernels() if kernel != "mkl"]
     if torch.get_num_threads() > 1:  # each one also with the frames of a call split over streams
         names += [name + STREAMS for name in names]
     return names
@@ -286,7 +286,9 @@ def probe(
     return result
 
 
-def describe(result: ProbeResult, candidates: list[str], chosen: str, requested: str) -> str:
+def describe(
+    result: ProbeResult, candidates: list[str], chosen: str, requested: str, workload: Workload | None = None
+) -> str:
     parts = []
     for name in candidates:
         sign = "≥ " if name in result.stopped else ""
@@ -296,14 +298,20 @@ def describe(result: ProbeResult, candidates: list[str], chosen: str, requested:
         )
         parts.append(f"{label(name)} {sign}{result.seconds[name]:.3f} s{mark}")
     where = f"cached {result.cached_at}" if result.cached_at else "measured now"
+    if workload is not None:
+        where += f", {workload.batch} frames of {workload.grid[0]}x{workload.grid[1]} patches"
     return f"precision {requested} -> {label(chosen)}: probe ({where}) " + ", ".join(parts)
 
 
+PROBE_BATCH = 8  # frames per call of the inference probe (the default render chunk), any run
+
+
 def default_workload(model: nn.Module, train: bool) -> Workload:
-    """The model's blocks at its own resolution: 8 frames per call (inference), 2 (training)."""
+    """The model's blocks at its own resolution: `PROBE_BATCH` frames per call (inference), 2
+    (training)."""
     patch = int(getattr(model, "patch_size", 16))
     side = int(getattr(model, "default_resolution", 14 * patch))
-    return model_workload(model, default_grid(side, patch), 2 if train else 8)
+    return model_workload(model, default_grid(side, patch), 2 if train else PROBE_BATCH)
 
 
 def resolve_precision(
@@ -324,7 +332,7 @@ def resolve_precision(
         raise UserError(f"precision {requested!r}; allowed values: {allowed}")
     if requested == "int8" and device.type != "cpu":
         raise UserError(f"precision 'int8' is a CPU inference precision; this run is on {device}")
-    if requested == "bf16" or (requested == "auto" and device.type != "cpu"):
+    if requested == "bf16" or (requested == "auto" and train and device.type != "cpu"):
         if probe_bf16(device):
             return _from_name("bf16", device)
         if requested == "bf16":
@@ -338,6 +346,8 @@ def resolve_precision(
     candidates = cpu_candidates(requested, train)
     if model is not None and workload is None:
         workload = default_workload(model, train)
+    if workload is not None and not train:  # one probe per resolution bucket, any frame count
+        workload = bucketed(workload, PROBE_BATCH)
     if len(candidates) == 1 or model is None or not workload.items:
         precision = _from_name(candidates[0], device)
         precision.notes.append(f"precision {requested} -> {label(candidates[0])} (nothing to compare)")
@@ -346,5 +356,5 @@ def resolve_precision(
     chosen = choose(result, candidates)
     precision = _from_name(chosen, device)
     precision.seconds = dict(result.seconds)
-    precision.notes.append(describe(result, candidates, chosen, requested))
+    precision.notes.append(describe(result, candidates, chosen, requested, workload))
     return precision

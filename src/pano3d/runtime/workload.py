@@ -147,3 +147,18 @@ def default_grid(image_side: int, patch_size: int) -> tuple[int, int]:
     """Square patch grid of an image side (at least 1x1)."""
     side = max(1, math.ceil(image_side / max(1, patch_size)))
     return side, side
+
+
+def bucket_side(grid: tuple[int, int]) -> int:
+    """The side of the square patch grid standing for `grid` in the probe: sqrt(rows * cols)
+    rounded to the nearest half octave (..., 8, 11, 16, 23, 32, 45, ...), so runs of one model at
+    nearby resolutions and aspect ratios share one probe."""
+    side = math.sqrt(max(1, grid[0] * grid[1]))
+    return max(1, round(2 ** (round(2 * math.log2(side)) / 2)))
+
+
+def bucketed(workload: Workload, batch: int) -> Workload:
+    """`workload` at `batch` frames per call and its resolution bucket's square grid: what the
+    inference probe times, the same for every frame count (shapes only; the items are kept)."""
+    side = bucket_side(workload.grid)
+    return Workload(list(workload.items), max(1, int(batch)), (side, side))
