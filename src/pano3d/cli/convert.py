@@ -57,6 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pano3d.cli.checks import existing
     from pano3d.errors import UserError
 
     panst3r_only = [
@@ -65,9 +66,13 @@ def run(args: argparse.Namespace) -> int:
     ]  # fmt: skip
     if args.architecture != "panst3r" and panst3r_only:
         raise UserError(f"{', '.join(panst3r_only)} apply to 'panst3r' only")
+    if args.architecture != "must3r" and args.memory_mode is not None:
+        raise UserError("--memory-mode applies to 'must3r' only")
+    existing(args.src, "checkpoint")  # arguments, then paths, then torch (start-up time)
+    for flag, folder in (("--dinov2", args.dinov2), ("--text-encoder", args.text_encoder)):
+        if folder is not None:
+            existing(folder, flag)
     if args.architecture == "panst3r":
-        if args.memory_mode is not None:
-            raise UserError("--memory-mode applies to 'must3r' only")
         from pano3d.convert.panst3r import LICENCE, convert_panst3r
 
         convert_panst3r(args.src, args.out, args.dinov2, args.text_encoder, args.classes)
@@ -77,8 +82,6 @@ def run(args: argparse.Namespace) -> int:
 
         convert_must3r(args.src, args.out, memory_mode=args.memory_mode)
     else:
-        if args.memory_mode is not None:
-            raise UserError("--memory-mode applies to 'must3r' only")
         try:
             from pano3d.convert.pi3 import convert_pi3
         except ModuleNotFoundError as exc:

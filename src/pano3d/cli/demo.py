@@ -14,13 +14,14 @@ import sys
 import time
 from pathlib import Path
 
+from pano3d.cli.checks import at_least
+from pano3d.cli.predict import DEFAULT_MODEL, add_model_arguments
 from pano3d.errors import UserError
 
 # start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
 # inside the functions that run it, so `pano3d --help` and the other verbs stay fast.
 
 HELP = "run the embedded default model on a held-out procedural scene and print its metrics"
-DEFAULT_MODEL = "pano3d-synth-small"
 # scene seeds of the demo: scene_seed(DEMO_SEED_BASE, i); training recipes use bases 0 (train)
 # and 1_000_003 (validation), and the held-out evaluation uses 2_000_029.
 DEMO_SEED_BASE = 3_000_017
@@ -28,16 +29,14 @@ DEMO_SEED_BASE = 3_000_017
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", default="pano3d_demo", help="output folder (default ./pano3d_demo)")
+    add_model_arguments(parser)  # --model, --device, --precision: as `pano3d predict`
     parser.add_argument(
-        "--model", default=DEFAULT_MODEL, help=f"model folder or name (default {DEFAULT_MODEL})"
+        "--scene", type=at_least(0), default=0, help="which held-out demo scene, >= 0 (default 0)"
     )
-    parser.add_argument("--scene", type=int, default=0, help="which held-out demo scene (default 0)")
-    parser.add_argument("--frames", type=int, default=24, help="frames of the demo scene (default 24)")
+    parser.add_argument(
+        "--frames", type=at_least(2), default=24, help="frames of the demo scene, >= 2 (default 24)"
+    )
     parser.add_argument("--size", default=None, help="render size WxH (default: the model's resolution)")
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument(
-        "--dtype", "--precision", dest="dtype", choices=("auto", "fp32", "bf16", "int8"), default="auto"
-    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -54,6 +53,11 @@ def _load_model(name: str, device: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    from pano3d.utils.atomic import check_replaceable_dir
+
+    start = time.perf_counter()
+    check_replaceable_dir(args.output, ("metrics.json",), "a pano3d demo output")  # before torch
+    from pano3d.cli.predict import check_device
     from pano3d.data.synth.generate import generate_scene, parse_size, scene_seed
     from pano3d.data.synth.writer import write_scene
     from pano3d.eval.report import write_json
@@ -63,15 +67,6 @@ def run(args: argparse.Namespace) -> int:
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.utils.atomic import atomic_dir
 
-    start = time.perf_counter()
-    if args.frames < 2:
-        raise UserError(f"--frames must be >= 2, got {args.frames}")
-    if args.scene < 0:
-        raise UserError(f"--scene must be >= 0, got {args.scene}")
-    from pano3d.cli.predict import check_device
-    from pano3d.utils.atomic import check_replaceable_dir
-
-    check_replaceable_dir(args.output, ("metrics.json",), "a pano3d demo output")
     check_device(args.device)
     model = _load_model(args.model, args.device)
     side = model.default_resolution
@@ -85,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     with atomic_dir(out) as tmp:
         write_scene(scene, tmp / "scene" / scene.name)
         say(f"[2/4] predicting with {args.model} on {args.device}")
-        options = PredictOptions(device=args.device, precision=args.dtype, progress=not args.quiet)
+        options = PredictOptions(device=args.device, precision=args.precision, progress=not args.quiet)
         frames = InputFrames(list(scene.images), [str(i) for i in range(len(scene.images))])
         prediction = Predictor(model, options).predict(frames)
         say("[3/4] writing the point cloud, label maps, COLMAP model, GLB files and viewer")
@@ -103,19 +98,19 @@ def _print_summary(out: Path, scene: str, seconds: float) -> None:
     report = json.loads((out / "metrics.json").read_text())
     agg = report.get("aggregate", {})
     unite, iggt, pq = agg.get("unite", {}), agg.get("iggt", {}), agg.get("pq", {})
-    # IoU / AP / PQ are stored as fractions and shown in percent; AbsRel is stored in percent
-    # (IGGT convention) and shown as a fraction like the targets in docs/results.md
+    # one unit for every row, the one `pano3d eval` prints: percent. IoU / AP / PQ are stored as
+    # fractions; AbsRel (100 x mean |d - d*| / d*) is stored in percent already (IGGT's convention)
     rows = [
         ("2D mIoU", _scaled(iggt.get("miou2d"), 100), "%"),
         ("mesh mIoU3D (UNITE)", _scaled(unite.get("miou3d"), 100), "%"),
         ("class-agnostic AP50 (UNITE)", _scaled(unite.get("instance_agnostic", {}).get("ap50"), 100), "%"),
-        ("per-view depth AbsRel", _scaled(iggt.get("depth_abs_rel"), 0.01), ""),
+        ("per-view depth AbsRel", _scaled(iggt.get("depth_abs_rel"), 1), "%"),
         ("voxel mIoU3D (IGGT)", _scaled(iggt.get("miou3d_voxel"), 100), "%"),
         ("PQ", _scaled(pq.get("pq"), 100), "%"),
     ]
     sys.stdout.write(f"\nmetrics on held-out scene {scene}:\n")
     for name, value, unit in rows:
-        text = "n/a" if value is None else (f"{value:.1f} {unit}" if unit else f"{value:.3f}")
+        text = "n/a" if value is None else f"{value:.1f} {unit}"
         sys.stdout.write(f"  {name:<30}{text:>10}\n")
     sys.stdout.write(
         f"\noutputs: {out}/prediction/{scene}/ (open viewer.html in a browser)\n"

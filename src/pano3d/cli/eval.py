@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pano3d.cli.checks import existing_all
 from pano3d.errors import UserError
 
 # start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
@@ -36,7 +37,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", help="model to run on --data (needs the inference module)")
     parser.add_argument("--gt", type=Path, help="official GT folder (scannet-instance / scannet-semantic)")
     parser.add_argument("--class-agnostic", action="store_true", help="scannet-instance: class-agnostic AP")
-    parser.add_argument("--protocol", choices=("unite", "iggt", "pq", "all"), default="all")
+    parser.add_argument(
+        "--protocol",
+        choices=("unite", "iggt", "pq", "all"),
+        default="all",
+        help="unite: mesh mIoU3D / mAcc3D and instance AP; iggt: per-view and multi-view depth, 2D "
+        "mIoU, matched-instance and voxel mIoU3D, confidence AUROC; pq: panoptic quality; all "
+        "(default). Printed values are percentages (docs/evaluation.md)",
+    )
     parser.add_argument(
         "--classes",
         help="class set name or file: overrides each scene's meta.json; drop-in default scannet20",
@@ -99,11 +107,17 @@ def _parse_shard(text: str | None) -> tuple[int, int] | None:
     return index, count
 
 
-def _emit(data: dict, table: str, args: argparse.Namespace) -> int:
+UNITS = (
+    "values in % (IoU, accuracy, AP, PQ / SQ / RQ, AUROC: 100 x the fraction; depth_abs_rel / "
+    "mvd_abs_rel: 100 x mean |d - d*| / d*; inlier / delta: % of pixels)"
+)
+
+
+def _emit(data: dict, table: str, args: argparse.Namespace, units: bool = False) -> int:
     from pano3d.eval.report import write_json
 
     if not args.quiet:
-        print(table)
+        print((UNITS + "\n" if units else "") + table)
     if args.output:
         write_json(args.output, data)
         if not args.quiet:
@@ -131,12 +145,13 @@ def _run_drop_in(args: argparse.Namespace) -> int:
 
 
 def _run_protocols(args: argparse.Namespace) -> int:
+    if args.data is None or (args.pred is None) == (args.model is None):
+        raise UserError("'pano3d eval' needs --data DIR and exactly one of --pred DIR or --model M")
+    existing_all([args.data] + ([args.pred] if args.pred is not None else []), "folder")  # before torch
     from pano3d.eval import protocols as P
     from pano3d.eval.report import format_table
     from pano3d.eval.run import PROTOCOLS, EvalRun, ModelPredictions, evaluate_dataset
 
-    if args.data is None or (args.pred is None) == (args.model is None):
-        raise UserError("'pano3d eval' needs --data DIR and exactly one of --pred DIR or --model M")
     depth_opts, pq_opts = _reference_options(args)
     run = EvalRun(
         data=args.data,
@@ -157,7 +172,7 @@ def _run_protocols(args: argparse.Namespace) -> int:
     )
     run.validate()  # every argument is checked before any file is read
     report = evaluate_dataset(run)
-    return _emit(report, format_table(report), args)
+    return _emit(report, format_table(report), args, units=True)
 
 
 def _run_merge(args: argparse.Namespace) -> int:
@@ -166,7 +181,7 @@ def _run_merge(args: argparse.Namespace) -> int:
     if args.output is None:
         raise UserError("--merge needs -o OUT.json")
     report = merge_reports(args.merge)
-    return _emit(report, format_table(report), args)
+    return _emit(report, format_table(report), args, units=True)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -20,14 +20,18 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model", default=DEFAULT_MODEL, help=f"model folder or name (default {DEFAULT_MODEL})"
     )
-    parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     parser.add_argument(
-        "--dtype",
+        "--device", default="cpu", help="torch device: cpu, cuda, cuda:<i> or mps (default cpu)"
+    )
+    parser.add_argument(
         "--precision",
-        dest="dtype",
+        "--dtype",
+        dest="precision",
         choices=("auto", "fp32", "bf16", "int8"),
         default="auto",
-        help="precision (default auto: the fastest within its error bound, measured once per machine)",
+        help="arithmetic (default auto = fp32 with this machine's fastest fp32 linear kernel, timed "
+        "once per model and resolution, same outputs; bf16 autocast and int8 linears (CPU) are "
+        "opt-ins that change the outputs slightly); --dtype is an alias",
     )
 
 
@@ -90,7 +94,7 @@ def build_options(args: argparse.Namespace):
         resolution=args.resolution,
         max_pixels=args.max_pixels,
         device=args.device,
-        precision=args.dtype,
+        precision=args.precision,
         classes=args.classes,
         progress=not args.quiet,
         crop=args.crop,
@@ -176,11 +180,13 @@ def print_summary(prediction, out: Path, seconds: float) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pano3d.inference.inputs import collect_inputs
-    from pano3d.utils.atomic import check_replaceable_dir
+    from pano3d.cli.checks import existing_all
 
     start = time.perf_counter()
+    existing_all(args.inputs, "input")  # before torch is imported (start-up time)
     from pano3d.export.writer import OUTPUT_NAMES
+    from pano3d.inference.inputs import collect_inputs
+    from pano3d.utils.atomic import check_replaceable_dir
 
     check_replaceable_dir(
         args.output,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from pano3d.cli.checks import at_least, existing
 from pano3d.errors import UserError
 
 # start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
@@ -19,21 +20,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--text-encoder", help="override the text encoder recorded with the prediction (e.g. minilm)"
     )
-    parser.add_argument("--top", type=int, default=3, help="frames listed per query (default 3)")
+    parser.add_argument("--top", type=at_least(1), default=3, help="frames listed per query (default 3)")
 
 
 def run(args: argparse.Namespace) -> int:
+    texts = [t.strip() for t in args.texts]
+    if any(not t for t in texts):
+        raise UserError("empty query text; pass non-empty strings such as 'a chair'")
+    if any(len(t) > 200 for t in texts):
+        raise UserError("query texts must be at most 200 characters")
+    existing(args.output, "prediction folder")  # before torch is imported (start-up time)
     import numpy as np
 
     from pano3d.export.query import write_query_outputs
     from pano3d.prediction import Prediction
     from pano3d.text.cache import embed_texts
 
-    texts = [t.strip() for t in args.texts]
-    if any(not t for t in texts):
-        raise UserError("empty query text; pass non-empty strings such as 'a chair'")
-    if any(len(t) > 200 for t in texts):
-        raise UserError("query texts must be at most 200 characters")
     prediction = Prediction.load(args.output)
     if not prediction.has_queries:
         raise UserError(

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import argparse
 
-from pano3d.data.synth.generate import parse_size
-from pano3d.data.synth.writer import generate_dataset
+# start-up time: the generator (numpy, trimesh) is imported inside `run`, so `pano3d --help` and
+# the other verbs do not pay for it.
 
 # the --layout values (pano3d.data.synth.layouts.LAYOUTS, listed here to keep `--help` fast)
 LAYOUT_NAMES = ("pano3d", "scannet", "scannet-25k", "scannetpp", "scannetpp-toolkit", "scannetpp-nerfstudio")
@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pano3d.data.synth.generate import parse_size
+    from pano3d.data.synth.writer import generate_dataset
+
     names = generate_dataset(
         args.out,
         scenes=args.scenes,

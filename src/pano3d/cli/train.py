@@ -46,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pano3d.cli.checks import existing
+
+    existing(args.config, "config file")  # before torch is imported (start-up time)
     from pano3d.config import apply_overrides, load_config
     from pano3d.train.config import TrainConfig
     from pano3d.train.trainer import Trainer

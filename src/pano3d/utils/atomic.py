@@ -94,8 +94,7 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     so readers see either the old complete folder or the new complete one.
     """
     path = Path(path)
-    if path.exists() and not path.is_dir():  # checked before any work, and again before the swap
-        raise UserError(f"output path {path} exists and is not a folder; choose another output folder")
+    _refuse_a_file(path)  # checked before any work, and again before the swap
     check_writable_dir(path.parent)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
     try:
@@ -119,6 +118,11 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
 
 
+def _refuse_a_file(path: Path) -> None:
+    if path.exists() and not path.is_dir():
+        raise UserError(f"output path {path} exists and is not a folder; choose another output folder")
+
+
 def check_replaceable_dir(
     path: str | Path,
     markers: tuple[str, ...],
@@ -136,6 +140,7 @@ def check_replaceable_dir(
     also holds anything else (the user's notes, `pano3d query` results) is refused unless `overwrite`.
     """
     path = Path(path)
+    _refuse_a_file(path)
     if not path.is_dir():
         return
     resolved = path.resolve()
