@@ -38,3 +38,14 @@ def env(tmp_path_factory):
     from support.reliability_cases import make_env
 
     return make_env(tmp_path_factory.mktemp("reliability"))
+
+
+def pytest_terminal_summary(terminalreporter):
+    """A visible section when the viewer's browser tests were skipped (no Chromium here)."""
+    from support.skip_notes import browser_skip_note
+
+    lines = browser_skip_note(terminalreporter.stats.get("skipped", []))
+    if lines:
+        terminalreporter.section("browser tests not run", yellow=True, bold=True)
+        for line in lines:
+            terminalreporter.write_line(line, yellow=True)
