@@ -24,6 +24,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("export", "convert", "train"),
     ("inference",),
     ("eval",),
+    ("recipes",),  # recipe steps that predict and score with eval's code (phase D, real photos)
     ("cli",),
     ("__main__",),
 ]

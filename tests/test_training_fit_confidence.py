@@ -1,89 +1,13 @@
-"""training/fit_confidence.py: the confidence channel refit to the exported points' errors."""
+"""training/fit_confidence.py stays a thin command line over pano3d.recipes.confidence_fit."""
 
-import sys
+import ast
 from pathlib import Path
-
-import numpy as np
-import pytest
-import torch
-
-from pano3d.backbones.online.pointmap_head import LinearPointmapHead
-from pano3d.cli.main import main as cli_main
-from pano3d.inference.predictor import PredictOptions, Predictor
-from pano3d.model import Pano3D, read_provenance
-from pano3d.model.config import pano3d_preset
-from support.train_support import load_training_script
 
 SCRIPT = Path(__file__).parents[1] / "training" / "fit_confidence.py"
 
 
-@pytest.fixture(scope="module")
-def fitc():
-    return load_training_script("fit_confidence")
-
-
-@pytest.fixture(scope="module")
-def assets(tmp_path_factory):
-    root = tmp_path_factory.mktemp("fitc")
-    torch.manual_seed(0)
-    Pano3D(pano3d_preset("tiny")).save_pretrained(root / "model")
-    argv = ["synth", str(root / "data"), "--scenes", "3", "--frames", "4", "--size", "64x48", "--quiet"]
-    assert cli_main(argv) == 0
-    return root
-
-
-def test_patch_order_is_the_heads_pixel_order(fitc):
-    torch.manual_seed(1)
-    head = LinearPointmapHead(dim=8, patch_size=4)
-    tokens = torch.randn(1, 3 * 2, 8)  # a 12 x 8 image: 3 x 2 tokens
-    raw = head(tokens, (12, 8))[0, ..., 6].detach().numpy()
-    rows = head.confidence_rows
-    expected = (tokens[0] @ head.proj.weight[rows].T + head.proj.bias[rows]).detach().numpy()
-    np.testing.assert_allclose(fitc.to_patches(raw, 4), expected, rtol=1e-5, atol=1e-6)
-
-
-def test_fit_recovers_a_linear_log_error(fitc):
-    rng = np.random.default_rng(0)
-    tokens = rng.normal(size=(2000, 6))
-    direction = rng.normal(size=(6, 4))
-    errors = np.exp(tokens @ direction + 0.1 * rng.normal(size=(2000, 4)))
-    scene = np.repeat(np.arange(4), 500)
-    result = fitc.fit(tokens, errors, scene)
-    assert result["ridge"] in fitc.RIDGE_GRID
-    score = -(tokens @ result["weight"] + result["bias"])
-    assert fitc.mean_auroc(score, errors, scene) > 0.95
-    assert fitc.mean_auroc(-score, errors, scene) < 0.05
-
-
-def test_scene_samples_pair_each_view_with_its_own_tokens(fitc, assets):
-    model = Pano3D.from_pretrained(assets / "model")
-    head = fitc.pointmap_head(model)
-    predictor = Predictor(model, PredictOptions(precision="fp32", progress=False))
-    tokens, errors, confidence = fitc.scene_samples(predictor, head, assets / "data" / "scene_0000")
-    rows = head.confidence_rows
-    raw = tokens @ head.proj.weight[rows].detach().numpy().T + head.proj.bias[rows].detach().numpy()
-    np.testing.assert_allclose(1.0 + np.exp(raw), confidence, rtol=1e-4)
-    assert errors.shape == confidence.shape and np.isfinite(errors).mean() > 0.5
-
-
-def test_the_script_changes_only_the_confidence_rows(fitc, assets, tmp_path, monkeypatch):
-    out = tmp_path / "fitted"
-    argv = [
-        str(SCRIPT),
-        str(assets / "model"),
-        "--data",
-        str(assets / "data"),
-        "--scenes",
-        "3",
-        "-o",
-        str(out),
-    ]
-    monkeypatch.setattr(sys, "argv", argv)
-    fitc.main()
-    before, after = Pano3D.from_pretrained(assets / "model"), Pano3D.from_pretrained(out)
-    head = fitc.pointmap_head(after)
-    fitc.check_only_confidence_rows_changed(after, head, before.state_dict())
-    rows = head.confidence_rows
-    assert not torch.equal(head.proj.weight[rows], fitc.pointmap_head(before).proj.weight[rows])
-    record = read_provenance(out)["confidence_fit"]
-    assert record["scenes"] == 3 and str(record["ridge"]) in record["validation_auroc"]
+def test_the_script_only_parses_and_calls_the_package():
+    tree = ast.parse(SCRIPT.read_text())
+    functions = [node.name for node in tree.body if isinstance(node, ast.FunctionDef)]
+    imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+    assert functions == ["main"] and "pano3d.recipes.confidence_fit" in imported

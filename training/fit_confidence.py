@@ -2,162 +2,17 @@
 
     python training/fit_confidence.py MODEL --data data/synth_pool_v2 --scenes 64 -o OUT
 
-Why: trained with MUSt3R's loss, the small model's confidence ends at its floor C = 1 everywhere
-(its errors stay far above alpha), and re-training the channel with a median-relative alpha moved
-it off the floor without ranking points (docs/results.md, "Confidence"). The error a user filters
-by is not the loss's: it is the distance of an exported point from the truth after the scene's
-Sim(3) alignment, relative to the GT depth (`pano3d.eval.protocols.relative_point_errors`, the
-error the IGGT report's AUROC ranks), and on our model it is dominated by each view's pose error.
-
-What: the model predicts on training scenes (folders in the eval format, e.g. the training pool;
-never the held-out ones) exactly as `pano3d predict` does, in fp32. A hook records every call of
-the online backbone's pointmap head: the decoder tokens it reads (T, D) and its raw output. Each
-view's exported confidence equals the confidence of one of those calls; that call's tokens are the
-view's features. Per scene the target is log(error) minus the scene's median log error; a ridge
-regression from tokens to the p*p targets of each token's patch (`pano3d.backbones.online.
-pointmap_head`'s pixel order) is solved in closed form, its strength chosen on the last quarter of
-the scenes, then refit on all of them. The head's confidence rows become minus that regression:
-C = 1 + e^(-predicted log error), about 2 at the scene's median error and larger for points
-predicted better. Nothing else in the model changes (the script checks it).
+The method and its reasons: `pano3d.recipes.confidence_fit` (predict, align and AUROC are
+`pano3d.eval`'s own code).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from contextlib import contextmanager
 from pathlib import Path
 
-import numpy as np
-import torch
-
-from pano3d.backbones.online.pointmap_head import LinearPointmapHead, postprocess_raw
-from pano3d.eval import protocols as P
-from pano3d.eval.confidence import confidence_ranking
-from pano3d.eval.dataset_io import list_scenes, prediction_from_arrays, read_scene
-from pano3d.inference.inputs import collect_inputs
-from pano3d.inference.predictor import PredictOptions, Predictor
-from pano3d.model import Pano3D, read_provenance
-
-RIDGE_GRID = (0.1, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
-MIN_ERROR = 1e-4  # relative error floor before the log
-
-
-def pointmap_head(model: Pano3D) -> LinearPointmapHead:
-    heads = [m for m in model.modules() if isinstance(m, LinearPointmapHead)]
-    if len(heads) != 1:
-        raise SystemExit(f"expected one online pointmap head, found {len(heads)} (an all-to-all model?)")
-    return heads[0]
-
-
-@contextmanager
-def recorded_head_calls(head: LinearPointmapHead):
-    """Yields a list that fills with (tokens (V, T, D), raw (V, H, W, 7)) per head call."""
-    calls: list[tuple[torch.Tensor, torch.Tensor]] = []
-
-    def hook(module, args, raw):
-        tokens = args[0].detach().float()
-        views = raw.reshape(-1, *raw.shape[-3:])
-        calls.append(
-            (tokens.reshape(len(views), -1, tokens.shape[-1]).clone(), views.detach().float().clone())
-        )
-
-    handle = head.register_forward_hook(hook)
-    try:
-        yield calls
-    finally:
-        handle.remove()
-
-
-def to_patches(image: np.ndarray, p: int) -> np.ndarray:
-    """(H, W) -> (T, p*p): row = token (py, px) in raster order, column dy*p + dx."""
-    H, W = image.shape
-    return image.reshape(H // p, p, W // p, p).transpose(0, 2, 1, 3).reshape(-1, p * p)
-
-
-def scene_samples(predictor: Predictor, head: LinearPointmapHead, scene_dir: Path):
-    """-> tokens (V*T, D), errors (V*T, p*p) (NaN without GT), confidence (V*T, p*p)."""
-    gt = read_scene(scene_dir)
-    with recorded_head_calls(head) as calls:
-        arrays = predictor.predict(collect_inputs([scene_dir / "color"])).to_npz_arrays()
-    pred, frames = prediction_from_arrays(arrays, gt, f"model output for {gt.name}")
-    gt = gt.subset(np.asarray(frames))
-    points, _ = P.aligned_points(gt, pred, P.IggtOptions())
-    errors = P.relative_point_errors(gt, points)
-    confidence = np.asarray(pred.confidence, np.float32)
-    all_tokens = torch.cat([t for t, _ in calls])
-    all_conf = postprocess_raw(torch.cat([r for _, r in calls]))["conf"].numpy()
-    if all_conf.shape[1:] != confidence.shape[1:]:
-        raise SystemExit(f"{scene_dir}: head output {all_conf.shape[1:]} vs exported {confidence.shape[1:]}")
-    tokens, errs, confs = [], [], []
-    for view in range(len(confidence)):
-        gap = np.abs(all_conf - confidence[view]).reshape(len(all_conf), -1).max(axis=1)
-        call = int(gap.argmin())
-        if gap[call] > 1e-4 * float(np.abs(confidence[view]).max()):
-            raise SystemExit(f"{scene_dir}: view {view}'s confidence matches no head call")
-        tokens.append(all_tokens[call].numpy())
-        errs.append(to_patches(errors[view], head.patch_size))
-        confs.append(to_patches(confidence[view], head.patch_size))
-    return np.concatenate(tokens), np.concatenate(errs), np.concatenate(confs)
-
-
-def targets(errors: np.ndarray, scene: np.ndarray) -> np.ndarray:
-    """log(error) minus each scene's median log error; 0 where there is no GT."""
-    y = np.log(np.clip(errors, MIN_ERROR, None))
-    for s in np.unique(scene):
-        rows = scene == s
-        y[rows] -= np.nanmedian(y[rows])
-    return np.where(np.isfinite(y), y, 0.0)
-
-
-def solve_ridge(tokens: np.ndarray, y: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray]:
-    """tokens (M, D), y (M, K) -> weight (D, K), bias (K,) of y ~ tokens @ weight + bias (bias free)."""
-    x = np.concatenate([tokens, np.ones((len(tokens), 1))], axis=1).astype(np.float64)
-    penalty = ridge * np.eye(x.shape[1])
-    penalty[-1, -1] = 0.0
-    solution = np.linalg.solve(x.T @ x + penalty, x.T @ y)
-    return solution[:-1], solution[-1]
-
-
-def mean_auroc(score: np.ndarray, errors: np.ndarray, scene: np.ndarray) -> float:
-    """Mean over scenes of the AUROC of `score` for "error below the scene's median" (as eval)."""
-    values = []
-    for s in np.unique(scene):
-        rows = scene == s
-        stats = confidence_ranking(errors[rows].ravel(), score[rows].ravel())
-        if stats is not None:
-            values.append(stats["auroc"])
-    return float(np.mean(values)) if values else float("nan")
-
-
-def fit(tokens, errors, scene, grid=RIDGE_GRID) -> dict:
-    """Ridge strength chosen on the last quarter of the scenes, then refit on all."""
-    scenes = np.unique(scene)
-    if len(scenes) < 2:
-        raise SystemExit("fitting needs at least 2 scenes (one to choose the ridge strength)")
-    held = np.isin(scene, scenes[-max(1, len(scenes) // 4) :])
-    y = targets(errors, scene)
-    scores = {}
-    for ridge in grid:
-        weight, bias = solve_ridge(tokens[~held], y[~held], ridge)
-        scores[ridge] = mean_auroc(-(tokens[held] @ weight + bias), errors[held], scene[held])
-    best = max(grid, key=lambda ridge: np.nan_to_num(scores[ridge], nan=-np.inf))
-    weight, bias = solve_ridge(tokens, y, best)
-    return {"weight": weight, "bias": bias, "ridge": best, "validation_auroc": scores}
-
-
-def check_only_confidence_rows_changed(model: Pano3D, head: LinearPointmapHead, before: dict) -> None:
-    prefix = next(name for name, module in model.named_modules() if module is head) + ".proj."
-    rows = head.confidence_rows
-    for key, value in model.state_dict().items():
-        old = before[key]
-        if key.startswith(prefix):
-            value, old = (
-                torch.cat([value[: rows.start], value[rows.stop :]]),
-                torch.cat([old[: rows.start], old[rows.stop :]]),
-            )
-        if not torch.equal(value, old):
-            raise SystemExit(f"the fit changed {key}, not only the confidence rows")
+from pano3d.recipes.confidence_fit import fit_confidence
 
 
 def main() -> None:
@@ -167,34 +22,7 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=64, help="first N scenes of --data")
     parser.add_argument("-o", "--out", type=Path, required=True, help="model folder to write")
     args = parser.parse_args()
-    torch.manual_seed(0)
-    model = Pano3D.from_pretrained(args.model)
-    before = {k: v.clone() for k, v in model.state_dict().items()}
-    head = pointmap_head(model)
-    predictor = Predictor(model, PredictOptions(precision="fp32", progress=False))
-    samples = []
-    for index, scene_dir in enumerate(list_scenes(args.data)[: args.scenes]):
-        tokens, errors, confidence = scene_samples(predictor, head, scene_dir)
-        samples.append((tokens, errors, confidence, np.full(len(tokens), index)))
-        print(f"{scene_dir.name}: {len(tokens)} tokens, median error {np.nanmedian(errors):.3f}", flush=True)
-    tokens, errors, confidence, scene = (np.concatenate(parts) for parts in zip(*samples))
-    result = fit(tokens, errors, scene)
-    head.set_confidence_rows(
-        torch.from_numpy(-result["weight"].T).float(), torch.from_numpy(-result["bias"]).float()
-    )
-    check_only_confidence_rows_changed(model, head, before)
-    fitted = 1.0 + np.exp(-(tokens @ result["weight"] + result["bias"]))
-    record = {
-        "data": str(args.data),
-        "scenes": len(samples),
-        "ridge": result["ridge"],
-        "validation_auroc": {str(k): round(v, 4) for k, v in result["validation_auroc"].items()},
-        "fit_scenes_auroc_before": round(mean_auroc(confidence, errors, scene), 4),
-        "fit_scenes_auroc_after": round(mean_auroc(fitted, errors, scene), 4),
-    }
-    provenance = read_provenance(args.model)
-    provenance["confidence_fit"] = record
-    model.save_pretrained(args.out, provenance=provenance)
+    record = fit_confidence(args.model, args.data, args.scenes, args.out, log=lambda m: print(m, flush=True))
     print(json.dumps(record, indent=1))
     print(f"wrote {args.out}")
 

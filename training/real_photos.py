@@ -5,15 +5,10 @@
 
 1. `coffee.png` (CC0, Rachel Michetti): one photo through `pano3d predict`; its panoptic overlay is
    what docs/results.md shows.
-2. `motorcycle_left.png` / `motorcycle_right.png`: the Middlebury 2014 "Motorcycle" pair that
-   scikit-image ships down-sampled by 4 with its ground-truth disparity and calibration (focal
-   994.978 px, baseline 193.001 mm, disparity offset 31.086 px: depth = f B / (d + offset)). Both
-   views through `pano3d predict`; scored against the GT:
-   - per-view depth AbsRel and delta < 1.25 after median scaling (valid GT pixels, GT resized to
-     the prediction's grid);
-   - the focal of each view (the predicted intrinsics, back at the photo's width) against 994.978;
-   - the angle between the predicted relative camera translation and the true one (the rectified
-     pair's baseline is along the left camera's +x axis).
+2. `motorcycle_left.png` / `motorcycle_right.png`: the Middlebury 2014 "Motorcycle" pair with its
+   ground-truth disparity; both views through `pano3d predict`, scored by
+   `pano3d.recipes.real_photos.stereo_scores` (depth with the IGGT protocol's median scaling,
+   focal, baseline direction).
 Writes `real_photos.json` beside the predictions and prints it.
 """
 
@@ -22,7 +17,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import math
 import shutil
 import subprocess
 import sys
@@ -31,9 +25,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from pano3d.inference.prediction import Prediction
-
-FOCAL_PX, BASELINE_MM, DISPARITY_OFFSET_PX = 994.978, 193.001, 31.086
+from pano3d.prediction import Prediction
+from pano3d.recipes.real_photos import stereo_scores
 
 
 def sample_data_dir() -> Path:
@@ -49,7 +42,7 @@ def predict(images: list[Path], out: Path, args: argparse.Namespace) -> Predicti
     frames.mkdir(parents=True)
     for i, image in enumerate(images):
         shutil.copy(image, frames / f"{i:02d}_{image.name}")
-    command = ["pano3d", "predict", str(frames), "-o", str(out), "--quiet"]
+    command = [sys.executable, "-m", "pano3d", "predict", str(frames), "-o", str(out), "--quiet"]
     for flag, value in (
         ("--model", args.model),
         ("--resolution", args.resolution),
@@ -59,35 +52,6 @@ def predict(images: list[Path], out: Path, args: argparse.Namespace) -> Predicti
             command += [flag, str(value)]
     subprocess.run(command, check=True)
     return Prediction.load(out)
-
-
-def median_scaled(pred: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
-    valid = np.isfinite(gt) & (gt > 0) & np.isfinite(pred) & (pred > 0)
-    p, g = pred[valid], gt[valid]
-    p = p * np.median(g) / np.median(p)
-    ratio = np.maximum(p / g, g / p)
-    return float(np.mean(np.abs(p - g) / g)), float(np.mean(ratio < 1.25))
-
-
-def stereo_scores(pred: Prediction, disparity: np.ndarray, photo_width: int) -> dict:
-    height, width = pred.confidence.shape[1:]
-    gt_depth = FOCAL_PX * BASELINE_MM / 1000.0 / (disparity + DISPARITY_OFFSET_PX)
-    gt_depth[~np.isfinite(disparity)] = np.nan
-    gt_small = np.asarray(Image.fromarray(gt_depth.astype(np.float32)).resize((width, height), Image.NEAREST))
-    # the right view's GT is not shipped; only the left view (frame 0) is scored for depth
-    abs_rel, delta = median_scaled(pred.depth[0], gt_small)  # the network's own-camera depth
-    focal = [float(k[0, 0]) * photo_width / width for k in pred.intrinsics]
-    left_to_right = np.linalg.inv(pred.camera_poses[0]) @ pred.camera_poses[1]
-    t = left_to_right[:3, 3]
-    angle = math.degrees(math.acos(float(np.clip(t[0] / max(np.linalg.norm(t), 1e-12), -1.0, 1.0))))
-    return {
-        "left_view_depth_abs_rel": abs_rel,
-        "left_view_depth_delta_1.25": delta,
-        "focal_px_at_photo_width": focal,
-        "focal_px_true": FOCAL_PX,
-        "baseline_direction_error_deg": angle,
-        "prediction_size": [height, width],
-    }
 
 
 def main() -> None:
