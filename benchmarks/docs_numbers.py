@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 import pano3d
+from pano3d.inference.postprocess import PostprocessConfig
 from pano3d.model import Pano3D, read_provenance
 from pano3d.prediction import Prediction
 from pano3d.utils.machine import cpu_kind
@@ -70,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--house", type=Path, required=True, help="a folder of photos (Pi3's examples/house)")
     parser.add_argument("--model", default=MODEL)
+    parser.add_argument("--min-confidence", type=float, help="default: the model's recommendation")
     parser.add_argument("-o", "--output", type=Path, help="write the record as JSON")
     args = parser.parse_args(argv)
     model = Pano3D.from_pretrained(args.model)
@@ -83,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
         "machine": {"cpu_kind": cpu_kind(), "python": platform.python_version()},
     }  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="pano3d-docs-") as tmp:
-        prediction = pano3d.predict(model, args.house)  # as `pano3d predict HOUSE -o OUT`
+        post = PostprocessConfig(min_confidence=args.min_confidence)
+        prediction = pano3d.predict(model, args.house, postprocess=post)  # as `pano3d predict HOUSE -o OUT`
         out = Path(pano3d.save(prediction, Path(tmp) / "out"))
         record["house"] = {**cloud_figures(prediction), "colmap": colmap_figures(out / "colmap/sparse/0")}
     text = json.dumps(record, indent=1)

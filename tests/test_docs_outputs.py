@@ -45,3 +45,32 @@ def test_the_house_figures_are_the_records():
     text = " ".join(DOC.split())
     missing = [q for q in quoted if " ".join(q.split()) not in text]
     assert not missing, f"docs/outputs.md does not quote benchmarks/results/docs_numbers.json: {missing}"
+
+
+def test_the_script_measures_a_folder_of_photos(tmp_path):
+    """benchmarks/docs_numbers.py end to end on two small photos and a tiny random model."""
+    import importlib.util
+
+    import numpy as np
+    import torch
+    from PIL import Image
+
+    from pano3d.model.config import pano3d_preset
+
+    torch.manual_seed(0)
+    Pano3D(pano3d_preset("tiny")).save_pretrained(tmp_path / "model")
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(2):
+        Image.fromarray(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)).save(photos / f"p{i}.png")
+    spec = importlib.util.spec_from_file_location("docs_numbers", ROOT / "benchmarks" / "docs_numbers.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out = tmp_path / "record.json"
+    argv = ["--house", str(photos), "--model", str(tmp_path / "model"), "--min-confidence", "1"]
+    argv += ["-o", str(out)]
+    assert script.main(argv) == 0
+    house = json.loads(out.read_text())["house"]
+    assert house["frames"] == 2 and house["colmap"]["points"] > 0 and house["colmap"]["observations"] > 0
+    assert set(house) >= {"first_pose_translation", "max_distance_from_median_point", "precision_notes"}
