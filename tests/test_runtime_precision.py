@@ -83,6 +83,8 @@ def test_the_probe_never_picks_a_candidate_it_measured_slower(seed, monkeypatch)
     if not (onednn_linear_supported() and blas_linear_supported() and int8_supported() and probe_bf16(CPU)):
         pytest.skip("needs oneDNN and numpy-BLAS linears, int8 and bf16 autocast on this CPU")
     _all_candidates(monkeypatch)
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)  # "+streams" = 2 streams, also at 1 thread
+    monkeypatch.setattr(precision_module, "PROBE_BATCH", 2)  # a small probe keeps the 12 seeds quick
     rng = random.Random(seed)
     model = TinyModel().eval()
     cost = {c: rng.choice([0.5, 1.0, 2.0, 4.0, 8.0]) + rng.random() * 0.1 for c in ALL_CANDIDATES}
@@ -251,18 +253,28 @@ def test_auto_is_one_choice_per_resolution_bucket_whatever_the_frame_count(monke
     monkeypatch.setattr(
         precision_module, "probe", lambda m, d, w, *a, **k: seen.append(w) or real(m, d, w, *a, **k)
     )
+    monkeypatch.setattr(precision_module, "PROBE_BATCH", 2)  # small shapes keep the test quick
     model = TinyModel().eval()
     cost = {c: 1.0 + ALL_CANDIDATES.index(c) for c in ALL_CANDIDATES}
     chosen = set()
-    for grid, batch in (((9, 16), 5), ((9, 16), 8), ((10, 10), 30), ((11, 11), 1)):
+    for grid, batch in (((3, 5), 5), ((3, 5), 8), ((4, 4), 30), ((2, 7), 1)):  # one bucket: 4x4
         workload = model_workload(model, grid, batch)
         result = resolve_precision("auto", CPU, model=model, workload=workload, timer=FakeTimer(model, cost))
         chosen.add((result.linears, result.streams))
     assert len({json.dumps(w.signature()) for w in seen}) == 1 and len(chosen) == 1
-    assert seen[0].batch == precision_module.PROBE_BATCH and seen[0].grid == (11, 11)
-    other = model_workload(model, (32, 32), 5)  # a clearly larger resolution is a different bucket
+    assert seen[0].batch == 2 and seen[0].grid == (4, 4)
+    other = model_workload(model, (8, 8), 5)  # a clearly larger resolution is a different bucket
     resolve_precision("auto", CPU, model=model, workload=other, timer=FakeTimer(model, cost))
-    assert seen[-1].grid == (32, 32)
+    assert seen[-1].grid == (8, 8)
+
+
+def test_resolution_buckets():
+    """Half-octave buckets: 256x144 and 160x160 at patch 16 share one, 224x224 is the next."""
+    from pano3d.runtime.workload import bucket_side
+
+    assert bucket_side((9, 16)) == bucket_side((10, 10)) == bucket_side((12, 12)) == 11
+    assert bucket_side((14, 14)) == bucket_side((16, 16)) == 16
+    assert [bucket_side((s, s)) for s in (1, 8, 23, 32, 45)] == [1, 8, 23, 32, 45]
 
 
 def test_int8_without_a_quantized_engine_falls_back_to_fp32(monkeypatch):
