@@ -2,7 +2,7 @@
 wrong path or value fails in well under a second instead of after the 3-5 s torch import.
 
 The library still checks everything itself; these only move the common mistakes to the front.
-This module imports the standard library and `pano3d.errors` only (tests/test_cli_main.py).
+This module imports the standard library and `pano3d.errors` only (tests/test_cli_checks.py).
 """
 
 from __future__ import annotations
