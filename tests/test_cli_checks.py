@@ -49,7 +49,7 @@ def test_argument_and_path_errors_do_not_import_torch(tmp_path: Path) -> None:
         "train, wrong config": ["train", missing + ".yaml"],
         "convert, wrong checkpoint": ["convert", "pi3", missing, str(tmp_path / "m")],
         "unknown precision": ["predict", missing, "-o", str(tmp_path / "o"), "--precision", "fp16"],
-        "synth, zero scenes": ["synth", str(tmp_path / "s"), "--scenes", "0"],  # last: imports trimesh
+        "synth, zero scenes": ["synth", str(tmp_path / "s"), "--scenes", "0"],
     }
     done = subprocess.run(
         [sys.executable, "-c", PROBE, json.dumps(list(cases.values()))],
@@ -58,7 +58,6 @@ def test_argument_and_path_errors_do_not_import_torch(tmp_path: Path) -> None:
     for name, (code, err, heavy) in zip(cases, json.loads(done.stdout)):
         lines = [line for line in err.splitlines() if line.strip()]
         assert code == 2 and len(lines) == 1 and "Traceback" not in err, (name, code, err)
-        heavy = [m for m in heavy if m == "torch" or not name.startswith("synth")]
         assert heavy == [], f"{name}: imported {heavy} before the error ({lines[0]})"
 
 

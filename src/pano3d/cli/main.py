@@ -22,7 +22,8 @@ class _Parser(argparse.ArgumentParser):
     """argparse prints usage and exits 2 on bad arguments; we keep exit 2 but print one line."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"pano3d: error: {message} (see '{self.prog} --help')\n")
+        # "pano3d VERB: error: ..." like every other bad-input message (docs/reliability.md)
+        sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
         raise SystemExit(2)
 
 
@@ -44,7 +45,10 @@ def _one_line(exc: BaseException) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a usage error (its line is written) or --help / --version
+        return int(exc.code or 0)
     if not getattr(args, "verb", None):
         parser.print_help()
         return 2

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from pano3d.cli.checks import at_least
+
 # start-up time: the generator (numpy, trimesh) is imported inside `run`, so `pano3d --help` and
 # the other verbs do not pay for it.
 
@@ -15,13 +17,13 @@ HELP = "generate procedural indoor scenes (RGB, depth, poses, semantic + instanc
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", metavar="OUT", help="output folder; scenes go to OUT/scene_XXXX/")
-    parser.add_argument("--scenes", type=int, default=1, help="number of scenes (default 1)")
-    parser.add_argument("--frames", type=int, default=24, help="frames per scene (default 24)")
+    parser.add_argument("--scenes", type=at_least(1), default=1, help="number of scenes (default 1)")
+    parser.add_argument("--frames", type=at_least(1), default=24, help="frames per scene (default 24)")
     parser.add_argument("--size", default="224x224", help="image size WIDTHxHEIGHT (default 224x224)")
     parser.add_argument(
         "--seed", type=int, default=0, help="dataset seed; scene i uses a seed derived from (seed, i)"
     )
-    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    parser.add_argument("--workers", type=at_least(1), default=1, help="worker processes (default 1)")
     parser.add_argument(
         "--format", choices=("png", "jpg"), default="png", help="colour image format (png = lossless)"
     )
