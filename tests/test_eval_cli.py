@@ -7,7 +7,8 @@ from PIL import Image
 from pano3d.cli.main import main
 from pano3d.errors import UserError
 from pano3d.eval.dataset_io import read_prediction, read_scene
-from pano3d.eval.protocols import IggtOptions, UniteOptions, iggt_scene, pq_scene, unite_scene
+from pano3d.eval.protocols import IggtOptions, UniteOptions, cameras_scene, iggt_scene, pq_scene, unite_scene
+from pano3d.eval.report import PROTOCOLS
 from pano3d.eval.report import build_report
 from pano3d.eval.scene import ScenePrediction
 from pano3d.geometry.arrays import lift_depth
@@ -121,10 +122,10 @@ def test_cli_equals_library_and_shards_merge_exactly(dataset, tmp_path):
         pred, frames = read_prediction(dataset / "pred" / name / "predictions.npz", gt)
         gt = gt.subset(frames)
         stats[name] = {"unite": unite_scene(gt, pred, UniteOptions()), "pq": pq_scene(gt, pred),
-                       "iggt": iggt_scene(gt, pred, IggtOptions())}  # fmt: skip
-    direct = json.loads(
-        json.dumps(build_report(stats, ("unite", "iggt", "pq"), report["classes"], {})["aggregate"])
-    )
+                       "iggt": iggt_scene(gt, pred, IggtOptions()), "cameras": cameras_scene(gt, pred)}  # fmt: skip
+    direct = json.loads(json.dumps(build_report(stats, PROTOCOLS, report["classes"], {})["aggregate"]))
+    # the files list their frames in reverse order with the GT poses: the camera protocol is perfect
+    assert agg["cameras"]["rra_5"] == 100.0 and agg["cameras"]["auc_30"] == 100.0
     assert json.dumps(direct, sort_keys=True).replace("NaN", "null") == json.dumps(agg, sort_keys=True)
 
     shards = []

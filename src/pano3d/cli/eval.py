@@ -1,7 +1,9 @@
 """`pano3d eval`: benchmark protocols on prediction files, the ScanNet benchmark drop-in, shard merging.
 
-    pano3d eval --data DIR (--pred DIR | --model M) [--protocol unite|iggt|pq|all] [-o metrics.json]
-                [--shard I/N] [--classes NAME|FILE] [--frames all|linspace|uniform200_first20]
+    pano3d eval --data DIR (--pred DIR | --model M) [--protocol unite|iggt|pq|cameras|all] [-o metrics.json]
+                [--oracle cameras|depth|geometry] [--shard I/N] [--classes NAME|FILE]
+                [--frames all|linspace|uniform200_first20]
+                [--device D] [--precision fp32|bf16|int8|auto] [--resolution R] [--max-pixels P] [--crop]
     pano3d eval --merge SHARD.json [SHARD.json ...] -o OUT.json
     pano3d eval scannet-instance --gt DIR --pred DIR [--class-agnostic] [--classes scannet200] [-o FILE.json]
     pano3d eval scannet-semantic --gt DIR --pred DIR [--classes scannet200] [-o FILE.json]
@@ -19,7 +21,7 @@ from pano3d.errors import UserError
 # start-up time: the pano3d modules a verb needs (torch, the model, the exporters) are imported
 # inside the functions that run it, so `pano3d --help` and the other verbs stay fast.
 
-HELP = "evaluate predictions (UNITE / IGGT / PQ protocols, ScanNet benchmark drop-in, shard merge)"
+HELP = "evaluate predictions (UNITE / IGGT / PQ / camera protocols, ScanNet benchmark drop-in, shard merge)"
 DROP_IN_MODES = ("scannet-instance", "scannet-semantic")
 
 
@@ -35,15 +37,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--pred", type=Path, help="prediction folder (<pred>/<scene>/predictions.npz, or official)"
     )
     parser.add_argument("--model", help="model to run on --data (needs the inference module)")
+    _add_model_run_arguments(parser)
     parser.add_argument("--gt", type=Path, help="official GT folder (scannet-instance / scannet-semantic)")
     parser.add_argument("--class-agnostic", action="store_true", help="scannet-instance: class-agnostic AP")
     parser.add_argument(
         "--protocol",
-        choices=("unite", "iggt", "pq", "all"),
+        choices=("unite", "iggt", "pq", "cameras", "all"),
         default="all",
         help="unite: mesh mIoU3D / mAcc3D and instance AP; iggt: per-view and multi-view depth, 2D "
-        "mIoU, matched-instance and voxel mIoU3D, confidence AUROC; pq: panoptic quality; all "
-        "(default). Printed values are percentages (docs/evaluation.md)",
+        "mIoU, matched-instance and voxel mIoU3D, confidence AUROC; pq: panoptic quality; cameras: "
+        "RRA / RTA / AUC@30 over frame pairs, ATE, focal error; all (default). Printed values are "
+        "percentages (docs/evaluation.md)",
+    )
+    parser.add_argument(
+        "--oracle",
+        choices=("cameras", "depth", "geometry"),
+        help="replace the predicted cameras, depth or both by GT before lifting (docs/evaluation.md)",
     )
     parser.add_argument(
         "--classes",
@@ -61,6 +70,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--min-region-size", type=int, default=100, help="instance AP minimum size [vertices]"
     )
+    parser.add_argument(
+        "--unite-lift",
+        choices=("gt", "predicted"),
+        default="gt",
+        help="UNITE: lift with GT depth and poses (UNITE) or the aligned predicted points",
+    )
     parser.add_argument("--voxel-size", type=float, default=0.1, help="IGGT voxel size [m]")
     parser.add_argument(
         "--min-confidence", type=float, default=None, help="IGGT: drop predicted points below"
@@ -69,6 +84,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_reference_arguments(parser)
     parser.add_argument("-o", "--output", type=Path, help="write the results as JSON")
     parser.add_argument("--quiet", action="store_true", help="no table and no progress bar")
+
+
+def _add_model_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """--device, --precision (default fp32) and the resolution options, as `pano3d predict` has them."""
+    from pano3d.cli.predict import add_resolution_arguments, add_runtime_arguments
+
+    add_runtime_arguments(parser, precision_default="fp32")
+    add_resolution_arguments(parser)
+
+
+_MODEL_ONLY = {"device": "--device", "precision": "--precision", "resolution": "--resolution",
+               "max_pixels": "--max-pixels", "crop": "--crop"}  # fmt: skip
+
+
+def _refuse_model_options(args: argparse.Namespace) -> None:
+    """The runtime options only mean something with --model: refuse them with --pred."""
+    defaults = argparse.ArgumentParser()
+    _add_model_run_arguments(defaults)
+    base = defaults.parse_args([])
+    given = [flag for key, flag in _MODEL_ONLY.items() if getattr(args, key) != getattr(base, key)]
+    if given:
+        raise UserError(f"{', '.join(given)} apply to --model only (--pred files are already predicted)")
+
+
+def _model_predictions(args: argparse.Namespace):
+    from pano3d.cli.predict import check_device, runtime_options
+    from pano3d.eval.run import ModelPredictions
+    from pano3d.inference.predictor import PredictOptions
+
+    check_device(args.device)
+    options = PredictOptions(progress=False, **runtime_options(args))
+    options.validate()
+    return ModelPredictions(args.model, options)
 
 
 def add_reference_arguments(parser: argparse.ArgumentParser) -> None:
@@ -148,26 +196,30 @@ def _run_protocols(args: argparse.Namespace) -> int:
     if args.data is None or (args.pred is None) == (args.model is None):
         raise UserError("'pano3d eval' needs --data DIR and exactly one of --pred DIR or --model M")
     existing_all([args.data] + ([args.pred] if args.pred is not None else []), "folder")  # before torch
+    if args.pred is not None:
+        _refuse_model_options(args)
     from pano3d.eval import protocols as P
     from pano3d.eval.report import format_table
-    from pano3d.eval.run import PROTOCOLS, EvalRun, ModelPredictions, evaluate_dataset
+    from pano3d.eval.run import PROTOCOLS, EvalRun, evaluate_dataset
 
     depth_opts, pq_opts = _reference_options(args)
     run = EvalRun(
         data=args.data,
         pred=args.pred,
-        predict=ModelPredictions(args.model) if args.model else None,
+        predict=_model_predictions(args) if args.model else None,
         protocols=PROTOCOLS if args.protocol == "all" else (args.protocol,),
         classes=args.classes,
         frames=args.frames,
         frame_count=args.frame_count,
         shard=_parse_shard(args.shard),
-        unite=P.UniteOptions(min_region_size=args.min_region_size),
+        unite=P.UniteOptions(min_region_size=args.min_region_size, lift=args.unite_lift),
         iggt=P.IggtOptions(
             voxel_size=args.voxel_size, min_confidence=args.min_confidence, align=not args.no_align,
             **depth_opts,
         ),
         pq=pq_opts,
+        oracle=args.oracle,
+        require_cameras=args.protocol == "cameras",
         progress=not args.quiet,
     )
     run.validate()  # every argument is checked before any file is read

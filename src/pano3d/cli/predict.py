@@ -20,6 +20,21 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model", default=DEFAULT_MODEL, help=f"model folder or name (default {DEFAULT_MODEL})"
     )
+    add_runtime_arguments(parser)
+
+
+PRECISION_HELP = {
+    "auto": "arithmetic (default auto = fp32 with this machine's fastest fp32 linear kernel, timed "
+    "once per model and resolution, same outputs; bf16 autocast and int8 linears (CPU) are "
+    "opt-ins that change the outputs slightly); --dtype is an alias",
+    "fp32": "arithmetic (default fp32, the same numbers on every machine; auto: fp32 with this "
+    "machine's fastest fp32 linear kernel; bf16 autocast and int8 linears (CPU) change the outputs "
+    "slightly); --dtype is an alias",
+}
+
+
+def add_runtime_arguments(parser: argparse.ArgumentParser, precision_default: str = "auto") -> None:
+    """--device and --precision (also `pano3d eval --model`, whose default precision is fp32)."""
     parser.add_argument(
         "--device", default="cpu", help="torch device: cpu, cuda, cuda:<i> or mps (default cpu)"
     )
@@ -28,11 +43,26 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
         "--dtype",
         dest="precision",
         choices=("auto", "fp32", "bf16", "int8"),
-        default="auto",
-        help="arithmetic (default auto = fp32 with this machine's fastest fp32 linear kernel, timed "
-        "once per model and resolution, same outputs; bf16 autocast and int8 linears (CPU) are "
-        "opt-ins that change the outputs slightly); --dtype is an alias",
+        default=precision_default,
+        help=PRECISION_HELP[precision_default],
     )
+
+
+def add_resolution_arguments(parser: argparse.ArgumentParser) -> None:
+    """The input-size options of a prediction (also `pano3d eval --model`)."""
+    parser.add_argument("--resolution", type=int, help="online backbone input size (224, 512, ...)")
+    parser.add_argument("--max-pixels", type=int, default=255_000, help="all-to-all pixel budget per frame")
+    parser.add_argument(
+        "--crop",
+        action="store_true",
+        help="centre-crop frames (online backbone: to a square) instead of resizing them whole",
+    )
+
+
+def runtime_options(args: argparse.Namespace) -> dict:
+    """`PredictOptions` fields set by `add_runtime_arguments` and `add_resolution_arguments`."""
+    return {"device": args.device, "precision": args.precision, "resolution": args.resolution,
+            "max_pixels": args.max_pixels, "crop": args.crop}  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,13 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--classes", help="scannet20 | scannet200 | scannetpp | synth | FILE.txt")
     parser.add_argument("--keyframes", type=int, default=20, help="memory keyframes (online backbone)")
     parser.add_argument("--render-chunk", type=int, default=8, help="frames rendered per call")
-    parser.add_argument("--resolution", type=int, help="online backbone input size (224, 512, ...)")
-    parser.add_argument("--max-pixels", type=int, default=255_000, help="all-to-all pixel budget per frame")
-    parser.add_argument(
-        "--crop",
-        action="store_true",
-        help="centre-crop frames (online backbone: to a square) instead of resizing them whole",
-    )
+    add_resolution_arguments(parser)
     parser.add_argument("--max-frames", type=int, help="use at most this many frames")
     parser.add_argument("--every", type=int, default=1, help="keep every k-th image / video frame")
     parser.add_argument("--fps", type=float, help="resample videos to this many frames per second")
@@ -91,14 +115,10 @@ def build_options(args: argparse.Namespace):
     return PredictOptions(
         keyframes=args.keyframes,
         render_chunk=args.render_chunk,
-        resolution=args.resolution,
-        max_pixels=args.max_pixels,
-        device=args.device,
-        precision=args.precision,
         classes=args.classes,
         progress=not args.quiet,
-        crop=args.crop,
         postprocess=post,
+        **runtime_options(args),
     )
 
 

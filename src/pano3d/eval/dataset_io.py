@@ -211,7 +211,7 @@ def prediction_from_arrays(
         elif class_probs is not None:
             pred.query_scores = class_probs.max(axis=1)
     pred.class_probs = _class_probabilities(arrays, pred, class_logits, to_gt, gt)
-    for key in ("points", "confidence", "depth"):
+    for key in ("points", "confidence", "depth", "camera_poses", "intrinsics"):
         if key in arrays:
             setattr(pred, key, np.asarray(arrays[key], np.float64))
     if pred.depth is None and pred.points is not None and "camera_poses" in arrays:

@@ -19,6 +19,8 @@ IGGT protocol: per-view depth (per-frame median scale) and MVD (one scale per se
 cut (99th percentile of the whole map) and non-finite rules by default (`pano3d.eval.depth`), 2D mIoU / mAcc,
 matched-instance mIoU / mAcc (`pano3d.eval.matched_instances`), and voxel 3D mIoU of the predicted points
 after Sim(3) (Umeyama) alignment to the GT-depth points at the same pixels.
+Cameras: relative rotation / translation-direction errors over all frame pairs (RRA / RTA, AUC@30),
+ATE after a Sim(3) alignment of the camera centres and focal error (`pano3d.eval.cameras`).
 PQ: scene panoptic quality over all frames (panoptic-lifting rules, `panoptic_quality.py`; `PqOptions` selects
 its float32 / predicted-class-0 variants).
 """
@@ -31,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pano3d.eval.cameras import camera_scene
 from pano3d.eval.confidence import confidence_ranking
 from pano3d.eval.depth import multi_view_depth_metrics, per_view_depth_metrics
 from pano3d.eval.instance_ap import InstanceEvalSpec, match_scene
@@ -362,3 +365,16 @@ def pq_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: PqOptions | None
     )  # fmt: skip
     return {"pq": result.pq, "sq": result.sq, "rq": result.rq, "pq_things": result.pq_things,
             "pq_stuff": result.pq_stuff}  # fmt: skip
+
+
+def cameras_scene(gt: SceneGroundTruth, pred: ScenePrediction) -> dict:
+    """Camera statistics of one scene (`pano3d.eval.cameras.camera_scene`): predicted c2w poses
+    against the GT poses, and predicted intrinsics against GT (when the prediction has them)."""
+    if pred.camera_poses is None:
+        raise ValueError("the camera protocol needs predicted camera_poses (N, 4, 4)")
+    with_k = pred.intrinsics is not None and pred.size is not None
+    return camera_scene(
+        gt.poses, pred.camera_poses,
+        gt.intrinsics if with_k else None, tuple(gt.depth.shape[1:3]) if with_k else None,
+        pred.intrinsics if with_k else None, pred.size if with_k else None,
+    )  # fmt: skip

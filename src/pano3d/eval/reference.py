@@ -71,7 +71,17 @@ def _pq(options: dict) -> dict:
     }
 
 
-_BUILDERS = {"unite": _unite, "iggt": _iggt, "pq": _pq}
+def _cameras(options: dict) -> dict:
+    return {
+        "code": [],
+        "matches": "RRA / RTA at 5 / 15 / 30 degrees and AUC@30 (mAA over 1..30 degrees of the larger of the "
+        "rotation and translation-direction errors) as defined in the VGGT and Pi3 papers",
+        "differs": "our code (no reference run); translation direction not folded to min(e, 180 - e); "
+        "ATE relative to the largest distance between two GT camera centres; focal error relative to size",
+    }
+
+
+_BUILDERS = {"unite": _unite, "iggt": _iggt, "pq": _pq, "cameras": _cameras}
 
 
 def references_for(protocols, options: dict) -> dict:

@@ -7,9 +7,11 @@ A report (the `-o metrics.json` of `pano3d eval`) is
 `stats` are the outputs of `pano3d.eval.protocols.*_scene` (confusion matrices, voxel counts, instance match
 lists, per-frame depth values, per-scene PQ). `aggregate` is recomputed from all scenes' stats, sorted by
 scene name, so merging shards (`merge_reports`) gives exactly the numbers of a single run.
-Units: IoU / Acc / AP / PQ are fractions in [0, 1]; AbsRel and Inlier<1.03 are percentages (IGGT).
+Units: IoU / Acc / AP / PQ are fractions in [0, 1]; AbsRel and Inlier<1.03 are percentages (IGGT);
+camera metrics carry their units in their names and in their "units" entry (percent, degrees).
 Pooling: UNITE and voxel / 2D confusions and instance matches are pooled over scenes; depth metrics are the
-mean over scenes of the per-scene mean over frames; PQ / SQ / RQ are the mean over scenes.
+mean over scenes of the per-scene mean over frames; PQ / SQ / RQ and the camera metrics are the mean over
+scenes.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from pano3d.errors import UserError
+from pano3d.eval.cameras import camera_metrics
 from pano3d.eval.confidence import aggregate_confidence
 from pano3d.eval.instance_ap import InstanceEvalSpec, InstanceMatchStats, summarize
 from pano3d.eval.reference import reference_lines, references_for
@@ -30,7 +33,7 @@ from pano3d.eval.voxel import VoxelCounts
 from pano3d.utils.atomic import atomic_write_text
 
 FORMAT = "pano3d-eval-v1"
-PROTOCOLS = ("unite", "iggt", "pq")
+PROTOCOLS = ("unite", "iggt", "pq", "cameras")
 
 
 def _finite_mean(values) -> float:
@@ -122,7 +125,16 @@ def pq_metrics(stats: list[dict], classes: dict) -> dict:
     return {key: _finite_mean([s[key] for s in stats]) for key in ("pq", "sq", "rq", "pq_things", "pq_stuff")}
 
 
-_METRICS = {"unite": unite_metrics, "iggt": iggt_metrics, "pq": pq_metrics}
+def cameras_metrics(stats: list[dict], classes: dict) -> dict:
+    return camera_metrics(stats)
+
+
+_METRICS = {"unite": unite_metrics, "iggt": iggt_metrics, "pq": pq_metrics, "cameras": cameras_metrics}
+# a line under a protocol's table header that names the units of its new-style columns
+_UNITS_LINE = {
+    "cameras": "units: rra / rta / auc in percent of frame pairs, ate in percent of the trajectory extent, "
+    "focal in percent"
+}
 
 
 def metrics_for(protocol: str, stats: list[dict], classes: dict) -> dict:
@@ -188,7 +200,15 @@ def merge_reports(paths) -> dict:
             if name in scene_stats:
                 raise UserError(f"scene {name} appears in more than one shard (second time in {path})")
             scene_stats[name] = scene["stats"]
-    return build_report(scene_stats, first["protocols"], first["classes"], first["options"])
+    merged = build_report(scene_stats, first["protocols"], first["classes"], first["options"])
+    runs = [report.get("run") for _, report in reports]
+    hashes = {str((run or {}).get("prediction", {}).get("model_hash")) for run in runs
+              if isinstance((run or {}).get("prediction"), dict)}  # fmt: skip
+    if len(hashes) > 1:
+        raise UserError("the shards were predicted by different model folders (model_hash differs)")
+    if runs[0] is not None:
+        merged["run"] = runs[0]
+    return merged
 
 
 def _json_safe(value):
@@ -222,6 +242,8 @@ def format_table(report: dict) -> str:
                  ("mvd_inlier_103", 1), ("miou2d", 100), ("macc2d", 100), ("matched_miou", 100),
                  ("matched_macc", 100), ("miou3d_voxel", 100), ("confidence_auroc", 100)],
         "pq": [("pq", 100), ("sq", 100), ("rq", 100)],
+        "cameras": [("rra_5", 1), ("rra_15", 1), ("rra_30", 1), ("rta_5", 1), ("rta_15", 1), ("rta_30", 1),
+                    ("auc_30", 1), ("ate_percent_of_extent", 1), ("focal_error_percent", 1)],
     }  # fmt: skip
 
     def lookup(metrics: dict, key: str):
@@ -234,7 +256,8 @@ def format_table(report: dict) -> str:
         cols = columns[protocol]
         width = max([len("scene"), *(len(n) for n in report["scenes"])]) + 2
         header = f"{'scene':<{width}}" + "".join(f"{name:>{max(len(name), 6) + 2}}" for name, _ in cols)
-        lines += [f"[{protocol}]", *reference_lines(report, protocol), header, "-" * len(header)]
+        units = [_UNITS_LINE[protocol]] if protocol in _UNITS_LINE else []
+        lines += [f"[{protocol}]", *reference_lines(report, protocol), *units, header, "-" * len(header)]
         rows = [(n, s["metrics"].get(protocol)) for n, s in report["scenes"].items()]
         rows.append(("ALL", report["aggregate"].get(protocol)))
         for name, metrics in rows:

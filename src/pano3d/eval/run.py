@@ -2,7 +2,10 @@
 
 `evaluate_dataset(EvalRun(...))` is what `pano3d eval --data` and `pano3d demo` call. Predictions
 come either from `<pred>/<scene>/predictions.npz` files or from `ModelPredictions`, which runs a
-model on each scene's `color/` frames (one `Predictor` per run, no module-level cache).
+model on each scene's `color/` frames (one `Predictor` per run, no module-level cache; fp32 unless
+its options say otherwise). `oracle` replaces predicted cameras / depth by GT before the lifting
+(`pano3d.eval.oracle`). Every report carries a `run` entry: the machine's CPU and flags and, for a
+model, its folder hash, the precision requested and the precision each prediction ran in.
 """
 
 from __future__ import annotations
@@ -24,13 +27,16 @@ from pano3d.eval.dataset_io import (
     read_prediction,
     read_scene,
 )
-from pano3d.eval.report import build_report
+from pano3d.eval.oracle import ORACLES, apply_oracle
+from pano3d.eval.report import PROTOCOLS, build_report
 from pano3d.eval.scene import FrameSelection, select_frames
 from pano3d.inference.inputs import collect_inputs
 from pano3d.inference.loading import is_panst3r, load_model, predict_frames
 from pano3d.inference.predictor import PredictOptions, Predictor
+from pano3d.model.fingerprint import model_folder_hash
+from pano3d.utils.machine import machine_info
 
-PROTOCOLS = ("unite", "iggt", "pq")
+EVAL_PRECISION = "fp32"  # evaluation's default: the same numbers on every machine
 
 
 class ModelPredictions:
@@ -42,19 +48,37 @@ class ModelPredictions:
 
     def __init__(self, model, options: PredictOptions | None = None) -> None:
         self._model = model
-        self._options = options or PredictOptions(progress=False)
+        self._source = model if isinstance(model, (str, Path)) else None  # a name or folder: hashed
+        self._options = options or PredictOptions(progress=False, precision=EVAL_PRECISION)
         self._predictor: Predictor | None = None
+        self._precisions: list[str] = []  # the "precision NAME on DEVICE" note of each prediction
+
+    def provenance(self) -> dict:
+        """What ran: the model (name, folder hash), device, precision requested and used, resolution."""
+        opts, source = self._options, self._source
+        return {
+            "model": str(source) if source is not None else type(self._model).__name__,
+            "model_hash": model_folder_hash(source) if source is not None else None,
+            "device": opts.device,
+            "precision_requested": opts.precision,
+            "precision_used": sorted(set(self._precisions)),
+            "resolution": opts.resolution,
+            "max_pixels": opts.max_pixels,
+            "crop": opts.crop,
+        }
 
     def __call__(self, scene_dir: Path) -> dict[str, np.ndarray]:
         if isinstance(self._model, (str, Path)):
-            self._model = load_model(self._model)
+            self._model = load_model(self._model, self._options.device)
         if self._predictor is None and not is_panst3r(self._model):
             self._predictor = Predictor(self._model, self._options)
         color = Path(scene_dir) / "color"
         if not color.is_dir():
             raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")
         frames = collect_inputs([color])
-        return predict_frames(self._model, frames, self._options, self._predictor).to_npz_arrays()
+        prediction = predict_frames(self._model, frames, self._options, self._predictor)
+        self._precisions += [n for n in prediction.notes if n.startswith("precision ")]
+        return prediction.to_npz_arrays()
 
 
 def predict_for_eval(model, scene_dir, options: PredictOptions | None = None) -> dict[str, np.ndarray]:
@@ -67,7 +91,10 @@ class EvalRun:
     """One evaluation: `data` (a GT scene folder or a folder of them) against either `pred`
     (a folder of `<scene>/predictions.npz`) or `predict` (scene folder -> npz arrays, e.g.
     `ModelPredictions`). `shard` = (index, count) keeps scenes index, index + count, ... of the
-    sorted list. `frames` / `frame_count`: the frame subset scored (`select_frames`)."""
+    sorted list. `frames` / `frame_count`: the frame subset scored (`select_frames`).
+    `oracle`: None, or one of `ORACLES` (GT cameras / depth / both before the lifting).
+    `require_cameras`: False lets a prediction without camera poses skip the camera protocol
+    (`--protocol all` on files that have none); True makes that an error."""
 
     data: Path
     pred: Path | None = None
@@ -80,6 +107,8 @@ class EvalRun:
     unite: P.UniteOptions = field(default_factory=P.UniteOptions)
     iggt: P.IggtOptions = field(default_factory=P.IggtOptions)
     pq: P.PqOptions = field(default_factory=P.PqOptions)
+    oracle: str | None = None
+    require_cameras: bool = False
     progress: bool = True
 
     def validate(self) -> None:
@@ -90,18 +119,29 @@ class EvalRun:
         unknown = set(self.protocols) - set(PROTOCOLS)
         if unknown or not self.protocols:
             raise UserError(f"protocols must be among {PROTOCOLS}, got {self.protocols}")
+        if self.oracle is not None and self.oracle not in ORACLES:
+            raise UserError(f"--oracle must be one of {', '.join(ORACLES)}, got {self.oracle!r}")
 
 
 def _scene_stats(run: EvalRun, gt, pred, frames) -> dict:
     keep = select_frames(len(frames), run.frames, run.frame_count)
     gt_sub, pred_sub = gt.subset(np.asarray(frames)[keep]), pred.subset(keep)
+    if run.oracle is not None:
+        try:
+            pred_sub = apply_oracle(gt_sub, pred_sub, run.oracle)
+        except ValueError as exc:
+            raise UserError(f"scene {gt.name}, --oracle {run.oracle}: {exc}") from None
     stats = {}
     for protocol in run.protocols:
+        if protocol == "cameras" and pred_sub.camera_poses is None and not run.require_cameras:
+            continue
         try:
             if protocol == "unite":
                 stats["unite"] = P.unite_scene(gt_sub, pred_sub, run.unite)
             elif protocol == "iggt":
                 stats["iggt"] = P.iggt_scene(gt_sub, pred_sub, run.iggt)
+            elif protocol == "cameras":
+                stats["cameras"] = P.cameras_scene(gt_sub, pred_sub)
             else:
                 stats["pq"] = P.pq_scene(gt_sub, pred_sub, run.pq)
         except ValueError as exc:
@@ -133,9 +173,20 @@ def evaluate_dataset(run: EvalRun) -> dict:
         else:
             pred, frames = read_prediction(run.pred / gt.name / PREDICTION_FILE, gt)
         scene_stats[gt.name] = _scene_stats(run, gt, pred, frames)
-    options = {"frames": run.frames, "frame_count": run.frame_count}
+    options = {"frames": run.frames, "frame_count": run.frame_count, "oracle": run.oracle}
     options.update(unite=vars(run.unite), iggt=vars(run.iggt), pq=vars(run.pq))
     report = build_report(scene_stats, run.protocols, classes or {}, options)
+    report["run"] = run_provenance(run.predict)
     if run.shard:
         report["shard"] = {"index": run.shard[0], "count": run.shard[1]}
     return report
+
+
+def run_provenance(predict) -> dict:
+    """The `run` entry of a report: the machine (CPU model and SIMD flags, torch, threads) and, for
+    a model (`ModelPredictions`), what ran (model folder hash, device, precision requested / used)."""
+    info = machine_info()
+    out = {key: info[key] for key in ("cpu_model", "cpu_flags", "cpu_kind", "torch", "torch_threads")}
+    provenance = getattr(predict, "provenance", None)
+    out["prediction"] = provenance() if callable(provenance) else "prediction files (--pred)"
+    return out

@@ -64,7 +64,8 @@ class ScenePrediction:
     or semantic (N, h, w) class ids; mask_probs (K, N, h', w') per-query mask probabilities in [0, 1],
     query_scores (K,), query_classes (K,) class ids; instance (N, h, w) panoptic segment ids (0 = none,
     consistent across frames); points (N, h, w, 3) predicted 3D points (any similarity frame);
-    confidence (N, h, w); depth (N, h, w) predicted depth (any scale).
+    confidence (N, h, w); depth (N, h, w) predicted depth (any scale); camera_poses (N, 4, 4)
+    predicted c2w (the frame of `points`); intrinsics (N, 3, 3) predicted K on the h x w grid.
     """
 
     class_probs: np.ndarray | None = None
@@ -76,6 +77,8 @@ class ScenePrediction:
     points: np.ndarray | None = None
     confidence: np.ndarray | None = None
     depth: np.ndarray | None = None
+    camera_poses: np.ndarray | None = None
+    intrinsics: np.ndarray | None = None
 
     def subset(self, frames: np.ndarray) -> ScenePrediction:
         """The same prediction restricted to frame indices `frames` (M,) (queries keep all K)."""
@@ -89,7 +92,16 @@ class ScenePrediction:
             mask_probs=take(self.mask_probs, 1), query_scores=self.query_scores,
             query_classes=self.query_classes, instance=take(self.instance),
             points=take(self.points), confidence=take(self.confidence), depth=take(self.depth),
+            camera_poses=take(self.camera_poses), intrinsics=take(self.intrinsics),
         )  # fmt: skip
+
+    @property
+    def size(self) -> tuple[int, int] | None:
+        """(h, w) of the per-pixel geometry (points, else depth), or None."""
+        for values in (self.points, self.depth):
+            if values is not None:
+                return tuple(np.asarray(values).shape[1:3])
+        return None
 
     def semantic_ids(self, class_ids: tuple[int, ...]) -> np.ndarray | None:
         """(N, h, w) predicted class ids: `semantic`, else the arg-max of `class_probs`."""
