@@ -8,8 +8,7 @@ from pano3d.cli.main import main
 from pano3d.errors import UserError
 from pano3d.eval.dataset_io import read_prediction, read_scene
 from pano3d.eval.protocols import IggtOptions, UniteOptions, cameras_scene, iggt_scene, pq_scene, unite_scene
-from pano3d.eval.report import PROTOCOLS
-from pano3d.eval.report import build_report
+from pano3d.eval.report import PROTOCOLS, build_report
 from pano3d.eval.scene import ScenePrediction
 from pano3d.geometry.arrays import lift_depth
 from test_eval_protocols import make_plane_scene, perfect_prediction
@@ -122,7 +121,8 @@ def test_cli_equals_library_and_shards_merge_exactly(dataset, tmp_path):
         pred, frames = read_prediction(dataset / "pred" / name / "predictions.npz", gt)
         gt = gt.subset(frames)
         stats[name] = {"unite": unite_scene(gt, pred, UniteOptions()), "pq": pq_scene(gt, pred),
-                       "iggt": iggt_scene(gt, pred, IggtOptions()), "cameras": cameras_scene(gt, pred)}  # fmt: skip
+                       "iggt": iggt_scene(gt, pred, IggtOptions()),
+                       "cameras": cameras_scene(gt, pred)}  # fmt: skip
     direct = json.loads(json.dumps(build_report(stats, PROTOCOLS, report["classes"], {})["aggregate"]))
     # the files list their frames in reverse order with the GT poses: the camera protocol is perfect
     assert agg["cameras"]["rra_5"] == 100.0 and agg["cameras"]["auc_30"] == 100.0

@@ -11,7 +11,7 @@ from pano3d.cli.main import main
 def eval_model_on_synth(model: str | Path, root: Path, size: str, frames: int = 4) -> tuple[dict, Path]:
     """`pano3d synth` one scene of `frames` frames at `size` ("WxH") under root/data, then
     `pano3d eval --data root/data --model MODEL --protocol all` -> (the JSON report, root/data);
-    asserts every protocol is in the aggregate."""
+    asserts every protocol is in the aggregate and the report records what ran (fp32 by default)."""
     data = root / "data"
     synth = ["synth", str(data), "--scenes", "1", "--frames", str(frames), "--size", size, "--quiet"]
     assert main(synth) == 0
@@ -19,5 +19,8 @@ def eval_model_on_synth(model: str | Path, root: Path, size: str, frames: int = 
     argv = ["eval", "--data", str(data), "--model", str(model), "--protocol", "all"]
     assert main([*argv, "-o", str(report_path), "--quiet"]) == 0
     report = json.loads(report_path.read_text())
-    assert {"unite", "iggt", "pq"} <= set(report["aggregate"])
+    assert {"unite", "iggt", "pq", "cameras"} <= set(report["aggregate"])
+    ran = report["run"]["prediction"]
+    assert ran["model_hash"].startswith("sha256:") and ran["precision_requested"] == "fp32"
+    assert report["run"]["cpu_flags"] is not None
     return report, data

@@ -37,8 +37,11 @@ _EPS = 1e-9
 
 def rotation_angle_deg(rotations: np.ndarray) -> np.ndarray:
     """Angle [degrees] of rotation matrices (..., 3, 3) -> (...)."""
-    trace = np.trace(rotations, axis1=-2, axis2=-1)
-    return np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)))
+    rotations = np.asarray(rotations, np.float64)
+    cosine = (np.trace(rotations, axis1=-2, axis2=-1) - 1.0) / 2.0
+    skew = rotations - np.swapaxes(rotations, -1, -2)
+    sine = np.sqrt(skew[..., 2, 1] ** 2 + skew[..., 0, 2] ** 2 + skew[..., 1, 0] ** 2) / 2.0
+    return np.degrees(np.arctan2(sine, cosine))  # accurate near 0 and 180 degrees, unlike arccos
 
 
 def _pairs(count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -63,9 +66,9 @@ def pair_errors(gt_c2w: np.ndarray, pred_c2w: np.ndarray) -> tuple[np.ndarray, n
     n_gt, n_pred = np.linalg.norm(t_gt, axis=1), np.linalg.norm(t_pred, axis=1)
     scale_gt = max(float(n_gt.max(initial=0.0)), _EPS)
     scale_pred = max(float(n_pred.max(initial=0.0)), _EPS)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cosine = np.einsum("pa,pa->p", t_gt, t_pred) / (n_gt * n_pred)
-    trans_err = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+    cosine = np.einsum("pa,pa->p", t_gt, t_pred)
+    sine = np.linalg.norm(np.cross(t_gt, t_pred), axis=1)
+    trans_err = np.degrees(np.arctan2(sine, cosine))
     trans_err = np.where(n_pred <= 1e-6 * scale_pred, NO_DIRECTION_DEG, trans_err)
     trans_err = np.where(n_gt <= 1e-6 * scale_gt, np.nan, trans_err)
     return rot_err, trans_err

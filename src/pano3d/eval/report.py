@@ -132,8 +132,8 @@ def cameras_metrics(stats: list[dict], classes: dict) -> dict:
 _METRICS = {"unite": unite_metrics, "iggt": iggt_metrics, "pq": pq_metrics, "cameras": cameras_metrics}
 # a line under a protocol's table header that names the units of its new-style columns
 _UNITS_LINE = {
-    "cameras": "units: rra / rta / auc in percent of frame pairs, ate in percent of the trajectory extent, "
-    "focal in percent"
+    "cameras": "units: rra / rta in percent of frame pairs, auc_30 in percent, "
+    "ate in percent of the trajectory extent, focal in percent"
 }
 
 

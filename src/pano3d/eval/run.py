@@ -77,7 +77,8 @@ class ModelPredictions:
             raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")
         frames = collect_inputs([color])
         prediction = predict_frames(self._model, frames, self._options, self._predictor)
-        self._precisions += [n for n in prediction.notes if n.startswith("precision ")]
+        # "precision fp32 on cpu" and the probe's choice without its timings ("precision auto -> ...")
+        self._precisions += [n.split(":")[0] for n in prediction.notes if n.startswith("precision ")]
         return prediction.to_npz_arrays()
 
 
