@@ -44,7 +44,8 @@ def test_converted_folders(kind, data, fixtures_dir, tmp_path):
 def test_shipped_default_with_a_requested_precision(data, tmp_path):
     report = _cameras_report(data, "pano3d-synth-small", tmp_path / "m.json", "--precision", "bf16")
     ran = report["run"]["prediction"]
-    assert ran["model_hash"] == model_folder_hash("pano3d-synth-small") and ran["precision_requested"] == "bf16"
+    assert ran["model_hash"] == model_folder_hash("pano3d-synth-small")
+    assert ran["precision_requested"] == "bf16"
     assert ran["precision_used"] and ran["device"] == "cpu"
 
 

@@ -43,7 +43,8 @@ def gt_points(gt):
 
 @pytest.mark.parametrize(
     "wrong_cameras, wrong_depth, exact_with",
-    [(True, False, ("cameras", "geometry")), (False, True, ("depth", "geometry")), (True, True, ("geometry",))],
+    [(True, False, ("cameras", "geometry")), (False, True, ("depth", "geometry")),
+     (True, True, ("geometry",))],  # fmt: skip
 )
 def test_each_oracle_repairs_exactly_what_it_replaces(wrong_cameras, wrong_depth, exact_with):
     gt = make_plane_scene(frames=4)
