@@ -14,7 +14,10 @@ from pano3d.data.synth.textures import albedo
 from pano3d.data.synth.trajectory import camera_path
 from pano3d.errors import UserError
 
-GENERATOR_VERSION = "pano3d-synth-1"
+GENERATOR_VERSION = "pano3d-synth-2"
+# version -> the bound on the rotation between consecutive frames [degrees] (trajectory.py); every
+# version stays reproducible: version 1 (no bound) gives the arrays it always gave
+MAX_TURN_DEG = {"pano3d-synth-1": None, "pano3d-synth-2": 15.0}
 DEFAULT_FRAMES = 24
 DEFAULT_SIZE = (224, 224)
 
@@ -119,19 +122,26 @@ def generate_scene(
     name: str | None = None,
     shadows: bool = True,
     threads: int | None = None,
+    version: str = GENERATOR_VERSION,
 ) -> SceneData:
     """Build, lay out and render one random scene; the same arguments always give identical arrays.
 
     size is (width, height) in pixels. threads: frames rendered at once (None: one per usable CPU,
-    at most 4); the arrays do not depend on it.
+    at most 4); the arrays do not depend on it. version: a key of `MAX_TURN_DEG` (recorded in the
+    scene's meta.json as `generator_version`).
     """
     if frames < 1:
         raise UserError(f"frames must be >= 1, got {frames}")
+    if version not in MAX_TURN_DEG:
+        raise UserError(f"unknown generator version {version!r}; known: {', '.join(MAX_TURN_DEG)}")
     width, height = size
     rng = np.random.default_rng(int(seed))
     geometry = build_scene(rng)
     renderer = Renderer(geometry, shadows=shadows, exposure=float(rng.uniform(0.9, 1.2)))
-    c2w, intrinsics = camera_path(rng, geometry, frames, width, height, first_hit=renderer.caster.first_hit)
+    c2w, intrinsics = camera_path(
+        rng, geometry, frames, width, height,
+        first_hit=renderer.caster.first_hit, max_turn_deg=MAX_TURN_DEG[version],
+    )  # fmt: skip
     rendered = renderer.render_many(c2w, intrinsics, width, height, threads)
     return SceneData(
         name=name or f"synth_{int(seed):010d}",
@@ -144,4 +154,5 @@ def generate_scene(
         instance=np.stack([f.instance for f in rendered]),
         instance_classes=geometry.instance_classes,
         geometry=geometry,
+        generator_version=version,
     )

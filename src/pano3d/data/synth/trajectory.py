@@ -1,5 +1,10 @@
 """Handheld-scan-like camera paths: smooth curves at human height through the free space of a room,
 looking at furniture, with per-scene field of view and an optional smooth zoom.
+
+`max_turn_deg` (generator version pano3d-synth-2 on): consecutive frames turn by at most this angle
+(the angle of R_{i-1}^T R_i). The look-at orientations are followed along the rotation geodesic and
+a turn beyond the bound is cut to it (`limit_turns`), so the camera never jumps when the look-at
+target passes close to it; positions, focal lengths and every random draw are those of version 1.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from scipy import ndimage
 from scipy.interpolate import CubicSpline
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial.transform import Rotation
 
 from pano3d.data.synth.scene import SceneGeometry
 
@@ -152,6 +158,20 @@ def look_at_c2w(position: np.ndarray, target: np.ndarray, roll: float) -> np.nda
     return c2w
 
 
+def limit_turns(c2w: np.ndarray, max_turn_deg: float) -> np.ndarray:
+    """Poses (F, 4, 4) whose consecutive rotations differ by at most `max_turn_deg`: frame i turns
+    from frame i-1's (limited) orientation towards its own along the geodesic, by at most the bound."""
+    out = np.array(c2w, np.float64, copy=True)
+    limit = np.radians(max_turn_deg)
+    for i in range(1, len(out)):
+        previous = out[i - 1, :3, :3]
+        step = Rotation.from_matrix(previous.T @ out[i, :3, :3]).as_rotvec()
+        angle = float(np.linalg.norm(step))
+        if angle > limit:
+            out[i, :3, :3] = previous @ Rotation.from_rotvec(step * (limit / angle)).as_matrix()
+    return out
+
+
 def _visible_objects(
     scene: SceneGeometry, anchor: np.ndarray, candidates: np.ndarray, first_hit
 ) -> np.ndarray:
@@ -172,11 +192,13 @@ def camera_path(
     width: int,
     height: int,
     first_hit: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
+    max_turn_deg: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Camera-to-world poses (F, 4, 4) and intrinsics (F, 3, 3) of one smooth handheld scan.
 
     first_hit: ray caster (origins, directions) -> (face index, t); when given, the camera looks
     at objects that are actually visible from the path, not hidden behind a wall corner.
+    max_turn_deg: bound on the rotation between consecutive frames (None: unbounded, version 1).
     """
     positions = _smooth_positions(rng, scene, frames)
     centers = np.array([o.center for o in scene.objects])
@@ -198,6 +220,8 @@ def camera_path(
 
     roll = np.interp(np.linspace(0, 1, frames), np.linspace(0, 1, 4), rng.normal(scale=0.05, size=4))
     c2w = np.stack([look_at_c2w(positions[i], targets[i], roll[i]) for i in range(frames)])
+    if max_turn_deg is not None:
+        c2w = limit_turns(c2w, max_turn_deg)
 
     fov = np.deg2rad(rng.uniform(50.0, 90.0))
     zoom = np.ones(frames)
