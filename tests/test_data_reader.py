@@ -151,3 +151,36 @@ def test_check_sample_rejects_wrong_dtype(written):
     sample["semantic"] = sample["semantic"].int()
     with pytest.raises(ValueError, match="'semantic'"):
         check_sample(sample)
+
+
+def test_training_and_evaluation_read_the_same_frames_depths_and_intrinsics(copy):
+    """One reader: a depth scale other than 1000 and colour / depth intrinsics that differ (as in every
+    real ScanNet scene) reach training (`SceneFolder`) and evaluation (`read_scene`) alike."""
+    from pano3d.data.io import read_uint_png, write_matrix_txt, write_png
+    from pano3d.eval.dataset_io import read_scene
+
+    meta = json.loads((copy / "meta.json").read_text())
+    meta["depth_scale"] = 4000.0
+    (copy / "meta.json").write_text(json.dumps(meta))
+    for path in (copy / "depth").glob("*.png"):  # the same metres at 4000 units per metre
+        metres = read_uint_png(path) / 1000.0
+        write_png(path, np.clip(np.round(metres * 4000), 0, 65535).astype(np.uint16))
+    k_color = np.diag([50.0, 50.0, 1.0])
+    k_color[:2, 2] = [19.5, 14.5]
+    k_depth = k_color.copy()
+    k_depth[0, 0] = k_depth[1, 1] = 44.0
+    for path in (copy / "intrinsic").glob("*.txt"):
+        path.unlink()
+    for name, k in (("intrinsic_color.txt", k_color), ("intrinsic_depth.txt", k_depth)):
+        matrix = np.eye(4)
+        matrix[:3, :3] = k
+        write_matrix_txt(copy / "intrinsic" / name, matrix)  # 4x4, as ScanNet writes them
+
+    sample = SceneFolder(copy).read()
+    gt = read_scene(copy)
+    assert [str(i) for i in sample["frame_ids"]] == list(gt.frame_names) == ["0", "1", "2", "3"]
+    np.testing.assert_array_equal(sample["depth"].numpy().astype(np.float64), gt.depth.astype(np.float32))
+    assert 0.5 < float(np.median(gt.depth[gt.depth > 0])) < 10  # metres, not quarter-millimetres
+    np.testing.assert_allclose(sample["intrinsics"].numpy(), gt.intrinsics, atol=1e-6)
+    np.testing.assert_allclose(gt.intrinsics, np.repeat(k_depth[None], 4, 0))  # the depth grid's K
+    np.testing.assert_allclose(sample["camera_poses"].numpy(), gt.poses, atol=1e-6)

@@ -55,7 +55,7 @@ class SequenceDataset(torch.utils.data.Dataset):
         folders = list_scene_folders(root)
         if not folders:
             raise UserError(
-                f"{root} holds no scene folders (sub-folders with a meta.json); run 'pano3d synth {root}'"
+                f"{root} holds no scene folders (sub-folders with a depth/ folder); run 'pano3d synth {root}'"
             )
         return cls([SceneFolder(p) for p in folders], **kwargs)
 

@@ -1,9 +1,11 @@
 """Read evaluation inputs from disk: GT scene folders and per-scene prediction files.
 
-GT scene folder (procedural / ScanNet-like layout; frame names are the stems of `depth/*.png`):
-    depth/<f>.png      uint16 depth in millimetres (0 = invalid)
+GT scene folder (procedural / ScanNet-like layout), read by `pano3d.data.reader.SceneFiles`, the reader
+training uses too (the frames, depth scale and intrinsics rules are its own):
+    depth/<f>.png      uint16 depth in 1 / depth_scale m (meta.json `depth_scale`, default 1000; 0 = invalid)
     pose/<f>.txt       4x4 camera-to-world (OpenCV axes); non-finite = no pose
-    intrinsic/<f>.txt  3x3 or 4x4 (top-left 3x3 used), or one `intrinsic/intrinsic_depth.txt` for all frames
+    intrinsic/<f>.txt  3x3 or 4x4 (top-left 3x3 used), else the shared `intrinsic_depth.txt`, else
+                       `intrinsic_color.txt`
     label/<f>.png      semantic label per pixel (disk value, see below); resized (nearest) to the depth size
     instance/<f>.png   instance id per pixel, 0 = none
     *_labels.ply       GT mesh with per-vertex `label` and `instance` (or `instance_id` / `objectId`)
@@ -30,17 +32,12 @@ import numpy as np
 
 from pano3d.classes import load_class_set
 from pano3d.classes.class_set import BUILTIN_NAMES
-from pano3d.data.io import DEPTH_SCALE, read_matrix_txt, read_uint_png
+from pano3d.data.reader import SceneFiles, list_scene_folders
 from pano3d.errors import UserError
 from pano3d.eval.scene import SceneGroundTruth, ScenePrediction
 from pano3d.geometry.arrays import nearest_resize
-from pano3d.utils.files import read_json
 
 PREDICTION_FILE = "predictions.npz"
-
-
-def _frame_sort_key(stem: str):
-    return (0, int(stem), stem) if stem.isdigit() else (1, 0, stem)
 
 
 def list_scenes(data_dir: Path) -> list[Path]:
@@ -48,9 +45,7 @@ def list_scenes(data_dir: Path) -> list[Path]:
     data_dir = Path(data_dir)
     if not data_dir.is_dir():
         raise UserError(f"--data folder {data_dir} does not exist")
-    if (data_dir / "depth").is_dir():
-        return [data_dir]
-    scenes = sorted(p for p in data_dir.iterdir() if (p / "depth").is_dir())
+    scenes = list_scene_folders(data_dir, include_root=True)
     if not scenes:
         raise UserError(f"no scene folders (with a depth/ subfolder) in {data_dir}")
     return scenes
@@ -61,19 +56,14 @@ def _disk_offset(class_ids) -> int:
     return 1 if min(class_ids) == 0 else 0
 
 
-def _class_info(scene_dir: Path, classes_override: str | None):
+def _class_info(files: SceneFiles, classes_override: str | None):
     """(class_ids, class_names, thing_ids, label_offset) of a scene."""
     if classes_override:
         cs = load_class_set(classes_override)
         return cs.ids, cs.names, cs.thing_ids, _disk_offset(cs.ids)
-    meta_path = scene_dir / "meta.json"
-    if not meta_path.is_file():
-        meta_path = scene_dir.parent / "meta.json"
-    if not meta_path.is_file():
-        raise UserError(f"{scene_dir}: no meta.json with class_names / class_set; pass --classes NAME|FILE")
-    meta = read_json(meta_path)
-    if not isinstance(meta, dict):
-        raise UserError(f"{meta_path}: expected a JSON object with 'class_names' or 'class_set'")
+    meta_path, meta = files.meta_path, files.meta
+    if meta_path is None:
+        raise UserError(f"{files.path}: no meta.json with class_names / class_set; pass --classes NAME|FILE")
     if "class_set" in meta:
         # only built-in names: a file path in a dataset's meta.json could point anywhere on disk
         if str(meta["class_set"]).lower() not in BUILTIN_NAMES:
@@ -115,31 +105,24 @@ def _read_mesh(scene_dir: Path, offset: int):
     return np.asarray(mesh.vertices, np.float64), semantic, vertex[inst_field].astype(np.int64)
 
 
+GT_FIELDS = ("depth", "intrinsics", "pose", "label", "instance")  # evaluation reads no colour
+
+
 def read_scene(scene_dir: Path, classes_override: str | None = None) -> SceneGroundTruth:
-    """Ground truth of one scene folder (layout in the module docstring)."""
+    """Ground truth of one scene folder (layout in the module docstring); labels are resized
+    (nearest) to the depth grid."""
     scene_dir = Path(scene_dir)
-    stems = sorted((p.stem for p in (scene_dir / "depth").glob("*.png")), key=_frame_sort_key)
-    if not stems:
-        raise UserError(f"{scene_dir / 'depth'} holds no .png depth maps")
-    class_ids, class_names, thing_ids, offset = _class_info(scene_dir, classes_override)
-    depth = np.stack([read_uint_png(scene_dir / "depth" / f"{s}.png") for s in stems]).astype(np.float64)
-    depth /= DEPTH_SCALE
+    files = SceneFiles(scene_dir)
+    stems = files.frames
+    class_ids, class_names, thing_ids, offset = _class_info(files, classes_override)
+    frames = [files.read(s, GT_FIELDS) for s in stems]
+    depth = np.stack([f["depth"] for f in frames])
     size = depth.shape[1:]
-    poses = np.stack([read_matrix_txt(scene_dir / "pose" / f"{s}.txt", allow_nonfinite=True) for s in stems])
-    shared = scene_dir / "intrinsic" / "intrinsic_depth.txt"
-    k_paths = [shared if shared.is_file() else scene_dir / "intrinsic" / f"{s}.txt" for s in stems]
-    intrinsics = np.stack([read_matrix_txt(path, shape=None)[:3, :3] for path in k_paths])
-
-    def label_maps(folder: str) -> np.ndarray:
-        maps = []
-        for s in stems:
-            values = read_uint_png(scene_dir / folder / f"{s}.png")
-            maps.append(nearest_resize(values, size))
-        return np.stack(maps)
-
-    raw = label_maps("label")
+    poses = np.stack([f["pose"] for f in frames])
+    intrinsics = np.stack([f["intrinsics"] for f in frames])
+    raw = np.stack([nearest_resize(f["label"], size) for f in frames])
     semantic = np.where(raw > 0, raw - offset, -1) if offset else raw
-    instance = label_maps("instance") if (scene_dir / "instance").is_dir() else np.zeros_like(semantic)
+    instance = np.stack([nearest_resize(f["instance"], size) for f in frames])
     vertices, vertex_semantic, vertex_instance = _read_mesh(scene_dir, offset)
     return SceneGroundTruth(
         scene_dir.name, depth, intrinsics, poses, semantic, instance, tuple(class_ids), tuple(class_names),

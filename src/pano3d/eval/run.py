@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from pano3d.data.reader import SceneFiles
 from pano3d.errors import UserError
 from pano3d.eval import protocols as P
 from pano3d.eval.dataset_io import (
@@ -72,10 +73,10 @@ class ModelPredictions:
             self._model = load_model(self._model, self._options.device)
         if self._predictor is None and not is_panst3r(self._model):
             self._predictor = Predictor(self._model, self._options)
-        color = Path(scene_dir) / "color"
-        if not color.is_dir():
+        if not (Path(scene_dir) / "color").is_dir():
             raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")
-        frames = collect_inputs([color])
+        files = SceneFiles(scene_dir)  # the frames evaluation scores, in its order
+        frames = collect_inputs([files.color_path(name) for name in files.frames])
         prediction = predict_frames(self._model, frames, self._options, self._predictor)
         # "precision fp32 on cpu" and the probe's choice without its timings ("precision auto -> ...")
         self._precisions += [n.split(":")[0] for n in prediction.notes if n.startswith("precision ")]
