@@ -84,3 +84,19 @@ def test_depth_oracle_keeps_the_predicted_depth_where_gt_has_none_and_needs_the_
         apply_oracle(gt, replace(pred, intrinsics=None), "depth")
     with pytest.raises(ValueError, match="unknown oracle"):
         apply_oracle(gt, pred, "labels")
+
+
+def test_unite_lifted_with_predicted_points_sees_the_geometry_and_the_geometry_oracle_undoes_it():
+    from pano3d.eval.protocols import UniteOptions, unite_scene
+    from pano3d.eval.report import unite_metrics
+
+    gt = make_plane_scene(frames=4)
+    classes = {"names": list(gt.class_names), "ids": list(gt.class_ids), "thing_ids": list(gt.thing_ids)}
+    pred = corrupted(gt, cameras=True, depth=True)
+    exact = UniteOptions(downsample_voxel=None, min_region_size=20)
+    predicted = UniteOptions(downsample_voxel=None, min_region_size=20, lift="predicted")
+    reference = unite_metrics([unite_scene(gt, pred, exact)], classes)["miou3d"]
+    wrong = unite_metrics([unite_scene(gt, pred, predicted)], classes)["miou3d"]
+    fixed = apply_oracle(gt, pred, "geometry")
+    oracle = unite_metrics([unite_scene(gt, fixed, predicted)], classes)["miou3d"]
+    assert reference == pytest.approx(1.0) and wrong < 0.9 and oracle == pytest.approx(reference)

@@ -15,6 +15,8 @@ UNITE mesh protocol (GT depth and poses; semantics independent of predicted geom
    vertex goes to the query with the highest interpolated mask probability if it is >= `mask_threshold`
    (winner takes all); each query's vertices form its mask, scored by its query score -> class-agnostic
    AP / AP50 / AP25 with the ScanNet AP code (and class-aware AP when query classes are given).
+   `lift="predicted"` (our variant, not UNITE's): step 1 uses the prediction's own points after the IGGT
+   Sim(3) alignment (at the pixels with GT depth), so the mesh metrics see the predicted geometry.
 IGGT protocol: per-view depth (per-frame median scale) and MVD (one scale per sequence) with IGGT's GT
 cut (99th percentile of the whole map) and non-finite rules by default (`pano3d.eval.depth`), 2D mIoU / mAcc,
 matched-instance mIoU / mAcc (`pano3d.eval.matched_instances`), and voxel 3D mIoU of the predicted points
@@ -57,6 +59,7 @@ class UniteOptions:
     mask_threshold: float = 0.5
     min_region_size: int = 100
     channel_chunk: int = 16
+    lift: str = "gt"  # "gt": UNITE (GT depth and poses); "predicted": the aligned predicted points
 
 
 @dataclass
@@ -81,9 +84,18 @@ class PqOptions:
 class _LiftedPixels:
     """GT-depth lifting of an (h, w) grid, voxel grouping and kNN interpolation weights to the mesh."""
 
-    def __init__(self, gt: SceneGroundTruth, size: tuple[int, int], voxel: float | None, k: int, max_dist):
+    def __init__(
+        self, gt: SceneGroundTruth, size: tuple[int, int], voxel: float | None, k: int, max_dist,
+        points: np.ndarray | None = None,
+    ):  # fmt: skip
+        """points: (N, h, w, 3) world points in the GT frame to lift instead of the GT depth (any grid)."""
         depth, intrinsics = depth_at_resolution(gt, size)
-        all_points = lift_depth(depth, intrinsics, gt.poses)
+        if points is None:
+            all_points = lift_depth(depth, intrinsics, gt.poses)
+        else:
+            all_points = np.asarray(points, np.float64)
+            if all_points.shape[1:3] != tuple(size):
+                all_points = nearest_resize(all_points, size, axis=1)
         # invalid depth, or a frame without a valid pose (ScanNet marks those with -inf)
         self.valid = (depth > 0) & np.isfinite(all_points).all(axis=-1)  # (N, h, w)
         points = all_points[self.valid]  # (M, 3)
@@ -145,8 +157,22 @@ def _require_mesh(gt: SceneGroundTruth) -> None:
         raise ValueError(f"scene {gt.name}: the UNITE protocol needs a labelled GT mesh")
 
 
-def unite_semantic_confusion(gt: SceneGroundTruth, pred: ScenePrediction, opts: UniteOptions) -> np.ndarray:
-    """(C, C + 1) confusion of the vertex labels obtained by lifting + kNN interpolation."""
+def unite_lift_points(gt: SceneGroundTruth, pred: ScenePrediction, opts: UniteOptions) -> np.ndarray | None:
+    """None (GT lifting, UNITE) or, for `lift="predicted"`, the predicted points Sim(3)-aligned to GT."""
+    if opts.lift == "gt":
+        return None
+    if opts.lift != "predicted":
+        raise ValueError(f"unknown UNITE lift {opts.lift!r}; use gt or predicted")
+    if pred.points is None:
+        raise ValueError("UNITE with lift=predicted needs predicted points")
+    return aligned_points(gt, pred, IggtOptions())[0]
+
+
+def unite_semantic_confusion(
+    gt: SceneGroundTruth, pred: ScenePrediction, opts: UniteOptions, points: np.ndarray | None = None
+) -> np.ndarray:
+    """(C, C + 1) confusion of the vertex labels obtained by lifting + kNN interpolation; `points`:
+    `unite_lift_points`."""
     _require_mesh(gt)
     num_classes = len(gt.class_ids)
     if pred.class_probs is not None:
@@ -158,7 +184,7 @@ def unite_semantic_confusion(gt: SceneGroundTruth, pred: ScenePrediction, opts: 
         size = index.shape[1:3]
     else:
         raise ValueError("UNITE semantics need class_probs or semantic predictions")
-    lifted = _LiftedPixels(gt, size, opts.downsample_voxel, opts.k_semantic, opts.max_distance)
+    lifted = _LiftedPixels(gt, size, opts.downsample_voxel, opts.k_semantic, opts.max_distance, points)
 
     def channels(sl: slice) -> np.ndarray:
         if values is not None:
@@ -184,14 +210,18 @@ def _vertex_instance_keys(gt: SceneGroundTruth) -> tuple[np.ndarray, np.ndarray]
     return rank, labels_to_index(sem, gt.class_ids)
 
 
-def unite_instance_stats(gt: SceneGroundTruth, pred: ScenePrediction, opts: UniteOptions) -> dict:
+def unite_instance_stats(
+    gt: SceneGroundTruth, pred: ScenePrediction, opts: UniteOptions, points: np.ndarray | None = None
+) -> dict:
     """Instance match statistics on the mesh: {'agnostic': stats JSON, 'class_aware': stats JSON or None}."""
     _require_mesh(gt)
     if pred.mask_probs is None or pred.query_scores is None:
         raise ValueError("UNITE instances need mask_probs and query_scores")
     masks = np.asarray(pred.mask_probs)
     num_queries = masks.shape[0]
-    lifted = _LiftedPixels(gt, masks.shape[2:4], opts.downsample_voxel, opts.k_instance, opts.max_distance)
+    lifted = _LiftedPixels(
+        gt, masks.shape[2:4], opts.downsample_voxel, opts.k_instance, opts.max_distance, points
+    )
     best, best_value = lifted.vertex_argmax(
         lambda sl: masks[sl][:, lifted.valid].T, num_queries, opts.channel_chunk
     )
@@ -234,9 +264,10 @@ def class_aware_spec(gt: SceneGroundTruth, min_region_size: int, divisor: int) -
 def unite_scene(gt: SceneGroundTruth, pred: ScenePrediction, opts: UniteOptions | None = None) -> dict:
     """UNITE statistics of one scene: semantic confusion and instance match lists (when queries exist)."""
     opts = opts or UniteOptions()
-    out = {"semantic_confusion": unite_semantic_confusion(gt, pred, opts).tolist(), "instances": None}
+    points = unite_lift_points(gt, pred, opts)
+    out = {"semantic_confusion": unite_semantic_confusion(gt, pred, opts, points).tolist(), "instances": None}
     if pred.mask_probs is not None and pred.query_scores is not None:
-        out["instances"] = unite_instance_stats(gt, pred, opts)
+        out["instances"] = unite_instance_stats(gt, pred, opts, points)
     return out
 
 

@@ -19,8 +19,10 @@ def _unite(options: dict) -> dict:
                                       "BenchmarkScripts/3d_evaluation/evaluate_semantic_label.py"]},
         ],  # fmt: skip
         "matches": "instance AP / AP50 / AP25 and vertex IoU / mAcc on the mesh labels (ScanNet scripts)",
-        "differs": "lifting to the mesh (GT depth, voxel averaging, kNN) has no public code (UNITE paper)",
-    }
+        "differs": "lifting to the mesh (GT depth, voxel averaging, kNN) has no public code (UNITE paper)"
+        + ("; lifted with the predicted points after Sim(3), not GT depth (--unite-lift predicted)"
+           if options.get("unite", {}).get("lift", "gt") == "predicted" else ""),
+    }  # fmt: skip
 
 
 def _iggt(options: dict) -> dict:
