@@ -53,5 +53,7 @@ def test_runtime_option_errors(data, tmp_path, capsys):
     argv = ["eval", "--data", str(data), "--model", "pano3d-synth-small", "--quiet"]
     assert main([*argv, "--device", "cuda:7"]) == 2
     assert main([*argv, "--max-pixels", "3"]) == 2
+    assert main(["eval", "--data", str(data), "--pred", str(tmp_path), "--precision", "bf16", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and "--device" in err[0] and "--max-pixels" in err[1]
+    assert len(err) == 3 and "--device" in err[0] and "--max-pixels" in err[1]
+    assert "--precision apply to --model only" in err[2]
