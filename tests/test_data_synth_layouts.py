@@ -37,7 +37,8 @@ def _lift(depth: np.ndarray, k: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 def test_scannet_layout_reads_back_with_shared_intrinsics(tmp_path):
     index = _zooming_index()
-    scene = generate_scene(scene_seed(0, index), 6, SIZE, name="probe")
+    # generator v1: the frame at the longest focal of this scene sees both wall and floor (checked below)
+    scene = generate_scene(scene_seed(0, index), 6, SIZE, name="probe", version="pano3d-synth-1")
     layouts.write_scannet_scene(scene, tmp_path / "scene0000_00")
     layouts.write_dataset_files(tmp_path, "scannet", ["scene0000_00"], 1)
     cfg = ScanNetConfig(label_map_tsv=tmp_path / "scannetv2-labels.combined.tsv", frame_step=1)
