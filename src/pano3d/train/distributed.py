@@ -1,7 +1,9 @@
 """Process-group set-up for `torchrun` and a deterministic, resumable sharded batch sampler.
 
 Launch: `torchrun --nproc_per_node K [--nnodes ... --rdzv-endpoint ...] -m pano3d train cfg.yaml`.
-torchrun sets RANK / WORLD_SIZE / LOCAL_RANK; without them the run is a single process.
+torchrun sets RANK / WORLD_SIZE / LOCAL_RANK; without them the run is a single process. Under
+torchrun the run joins a process group and trains through DistributedDataParallel even as one
+process (`--nproc_per_node 1`), so a one-GPU run takes the code path of a multi-GPU one.
 Backend: nccl on CUDA, gloo on CPU.
 """
 
@@ -32,7 +34,8 @@ class DistContext:
 
     @property
     def enabled(self) -> bool:
-        return self.world_size > 1
+        """A process group is in use: several processes, or one launched by torchrun."""
+        return self.world_size > 1 or self.owns_group
 
     def barrier(self) -> None:
         if self.enabled:
@@ -76,7 +79,8 @@ def init_distributed(requested_device: str) -> DistContext:
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = resolve_device(requested_device, local_rank)
-    owns_group = world_size > 1 and not dist.is_initialized()
+    launched = "TORCHELASTIC_RUN_ID" in os.environ  # by torchrun, also with one process
+    owns_group = (world_size > 1 or launched) and not dist.is_initialized()
     if owns_group:
         if device.type == "cuda":
             torch.cuda.set_device(device)
