@@ -108,10 +108,20 @@ def convert_fixtures(work: Path) -> dict[str, Path]:
     commands = {
         "must3r": ["convert", "must3r", str(FIXTURES / "must3r" / "checkpoint.pth"), str(folders["must3r"])],
         "pi3": ["convert", "pi3", str(FIXTURES / "pi3" / "model.safetensors"), str(folders["pi3"])],
-        "panst3r": ["convert", "panst3r", str(panst3r / "checkpoint.pth"), str(folders["panst3r"]),
-                    "--dinov2", str(dinov2), "--text-encoder", str(siglip), "--classes", str(classes)],
-    }  # fmt: skip
-    for name, command in commands.items():
+        "panst3r": [
+            "convert",
+            "panst3r",
+            str(panst3r / "checkpoint.pth"),
+            str(folders["panst3r"]),
+            "--dinov2",
+            str(dinov2),
+            "--text-encoder",
+            str(siglip),
+            "--classes",
+            str(classes),
+        ],
+    }
+    for command in commands.values():
         if main(command) != 0:
             raise RuntimeError(f"pano3d {' '.join(command)} failed")
     return folders
@@ -130,9 +140,11 @@ def check_fixtures(ctx, folders: dict[str, Path]) -> None:
         expected = expected_of()
         cpu = run(folders[name], "cpu", False)
         device = run(folders[name], ctx.device, False)
-        row = {"vs_official": {k: rel_err(v, expected[k]) for k, v in device.items()},
-               "vs_cpu": {k: rel_err(v, cpu[k]) for k, v in device.items()},
-               "cpu_vs_official": {k: rel_err(v, expected[k]) for k, v in cpu.items()}}  # fmt: skip
+        row = {
+            "vs_official": {k: rel_err(v, expected[k]) for k, v in device.items()},
+            "vs_cpu": {k: rel_err(v, cpu[k]) for k, v in device.items()},
+            "cpu_vs_official": {k: rel_err(v, expected[k]) for k, v in cpu.items()},
+        }
         if _bf16_runs(ctx.device):
             bf16 = run(folders[name], ctx.device, True)
             row["bf16_vs_official"] = {k: rel_err(v.float(), expected[k]) for k, v in bf16.items()}
@@ -141,8 +153,10 @@ def check_fixtures(ctx, folders: dict[str, Path]) -> None:
         rows[name] = row
         ctx.record({"fixtures": rows})
         worst = max(max(row["vs_official"].values()), max(row["vs_cpu"].values()))
-        ctx.check(f"{name} fp32 on {ctx.device} within {FP32_TOLERANCE:g} of official and CPU",
-                  worst <= FP32_TOLERANCE)  # fmt: skip
+        ctx.check(
+            f"{name} fp32 on {ctx.device} within {FP32_TOLERANCE:g} of official and CPU",
+            worst <= FP32_TOLERANCE,
+        )
 
 
 def _bf16_runs(device: str) -> bool:
@@ -165,8 +179,14 @@ def _predict(folder, device: str, precision: str, frames, resolution: int | None
 
     torch.manual_seed(0)  # a backbone-only folder gets a fresh head: the same one on every device
     model = load_model(folder, device=device)
-    options = PredictOptions(device=device, precision=precision, progress=False, resolution=resolution,
-                             max_pixels=64 * 48 if resolution else 255_000, render_chunk=4)  # fmt: skip
+    options = PredictOptions(
+        device=device,
+        precision=precision,
+        progress=False,
+        resolution=resolution,
+        max_pixels=64 * 48 if resolution else 255_000,
+        render_chunk=4,
+    )
     return predict_frames(model, frames, options)
 
 
@@ -174,14 +194,17 @@ def compare_predictions(a, b) -> dict:
     """Point errors of `a` against `b` (relative to b's largest |coordinate|) and label agreement."""
     scale = float(np.abs(b.points).max()) or 1.0
     error = np.linalg.norm(a.points.astype(np.float64) - b.points, axis=-1) / scale
-    return {"points_max_rel": float(error.max()), "points_p99_rel": float(np.quantile(error, 0.99)),
-            "points_p999_rel": float(np.quantile(error, 0.999)),
-            "share_within_1e-4": float((error <= FP32_TOLERANCE).mean()),
-            "share_within_3e-2": float((error <= BF16_BULK_OF_SCALE).mean()),
-            "semantic_agreement": float((a.semantic == b.semantic).mean()),
-            "instance_agreement": float((a.instance == b.instance).mean()),
-            "poses_max_abs": float(np.abs(a.camera_poses - b.camera_poses).max()),
-            "segments": [len(a.segments), len(b.segments)]}  # fmt: skip
+    return {
+        "points_max_rel": float(error.max()),
+        "points_p99_rel": float(np.quantile(error, 0.99)),
+        "points_p999_rel": float(np.quantile(error, 0.999)),
+        "share_within_1e-4": float((error <= FP32_TOLERANCE).mean()),
+        "share_within_3e-2": float((error <= BF16_BULK_OF_SCALE).mean()),
+        "semantic_agreement": float((a.semantic == b.semantic).mean()),
+        "instance_agreement": float((a.instance == b.instance).mean()),
+        "poses_max_abs": float(np.abs(a.camera_poses - b.camera_poses).max()),
+        "segments": [len(a.segments), len(b.segments)],
+    }
 
 
 def check_predictions(ctx, folders: dict[str, Path]) -> None:
@@ -195,17 +218,22 @@ def check_predictions(ctx, folders: dict[str, Path]) -> None:
         device = _predict(folder, ctx.device, "fp32", frames, resolution)
         row = {"fp32_device_vs_cpu": compare_predictions(device, cpu)}
         fp32 = row["fp32_device_vs_cpu"]
-        ctx.check(f"{name} prediction fp32 on {ctx.device} = CPU",
-                  fp32["points_p999_rel"] <= FP32_TOLERANCE and fp32["semantic_agreement"] >= 0.999)  # fmt: skip
+        ctx.check(
+            f"{name} prediction fp32 on {ctx.device} = CPU",
+            fp32["points_p999_rel"] <= FP32_TOLERANCE and fp32["semantic_agreement"] >= 0.999,
+        )
         if _bf16_runs(ctx.device):
             bf16 = _predict(folder, ctx.device, "bf16", frames, resolution)
             row["bf16_vs_fp32_device"] = compare_predictions(bf16, device)
             row["bf16_notes"] = [n for n in bf16.notes if n.startswith("precision")]
             if name == "shipped":  # trained weights: the bounds the CPU bf16 test holds
                 b = row["bf16_vs_fp32_device"]
-                ctx.check("shipped prediction bf16 within the bf16 bounds",
-                          b["points_p99_rel"] <= BF16_P99_OF_SCALE and b["share_within_3e-2"] >= BF16_BULK_SHARE
-                          and b["semantic_agreement"] >= BF16_LABEL_AGREEMENT)  # fmt: skip
+                ctx.check(
+                    "shipped prediction bf16 within the bf16 bounds",
+                    b["points_p99_rel"] <= BF16_P99_OF_SCALE
+                    and b["share_within_3e-2"] >= BF16_BULK_SHARE
+                    and b["semantic_agreement"] >= BF16_LABEL_AGREEMENT,
+                )
         row["seconds"] = round(time.perf_counter() - start, 2)
         rows[name] = row
         ctx.record({"predictions": rows})
@@ -226,20 +254,45 @@ def check_cli(ctx) -> None:
     for i, image in enumerate(frames):
         Image.fromarray(image).save(photos / f"frame_{i:03d}.png")
     out = ctx.work / "cli_out"
-    command = [sys.executable, "-m", "pano3d", "predict", str(photos), "-o", str(out), "--device", ctx.device,
-               "--quiet", "--overwrite"] + (["--resolution", "64"] if ctx.quick else [])  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "pano3d",
+        "predict",
+        str(photos),
+        "-o",
+        str(out),
+        "--device",
+        ctx.device,
+        "--quiet",
+        "--overwrite",
+    ] + (["--resolution", "64"] if ctx.quick else [])
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
     start = time.perf_counter()
-    proc = subprocess.run(command, capture_output=True, text=True, env=env, cwd=ROOT,
-                          timeout=max(30.0, ctx.left() - 5))  # fmt: skip
+    proc = subprocess.run(
+        command, capture_output=True, text=True, env=env, cwd=ROOT, timeout=max(30.0, ctx.left() - 5)
+    )
     expected = sorted(OUTPUT_NAMES - STREAM_ONLY)
     missing = [n for n in expected if not (out / n).exists()]
-    per_frame = {d: len(list((out / d).glob(f"*{ext}"))) for d, ext in PER_FRAME.items() if (out / d).is_dir()}
-    ctx.record({"cli": {"returncode": proc.returncode, "seconds": round(time.perf_counter() - start, 2),
-                        "stderr_tail": proc.stderr[-1500:], "missing": missing, "per_frame_files": per_frame}})  # fmt: skip
+    per_frame = {
+        d: len(list((out / d).glob(f"*{ext}"))) for d, ext in PER_FRAME.items() if (out / d).is_dir()
+    }
+    ctx.record(
+        {
+            "cli": {
+                "returncode": proc.returncode,
+                "seconds": round(time.perf_counter() - start, 2),
+                "stderr_tail": proc.stderr[-1500:],
+                "missing": missing,
+                "per_frame_files": per_frame,
+            }
+        }
+    )
     ctx.check(f"pano3d predict --device {ctx.device} exit 0", proc.returncode == 0)
-    ctx.check("pano3d predict wrote every output",
-              not missing and all(per_frame.get(d) == len(frames) for d in PER_FRAME))  # fmt: skip
+    ctx.check(
+        "pano3d predict wrote every output",
+        not missing and all(per_frame.get(d) == len(frames) for d in PER_FRAME),
+    )
 
 
 def run(ctx) -> None:

@@ -196,7 +196,7 @@ class Trainer:
             self.run_dir, ctx.is_main, cfg.steps, state.step, cfg.log.tensorboard, cfg.log.progress
         )
         logger.log("info", state.step, {
-            "event": "resume" if checkpoint else "start", "world_size": ctx.world_size,
+            "event": "resume" if checkpoint else "start", "world_size": ctx.world_size, "ddp": ctx.enabled,
             "device": str(ctx.device), "precision": precision.name, "tensorboard": logger.has_tensorboard,
             "precision_notes": precision.notes,
         })
