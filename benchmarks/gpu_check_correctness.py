@@ -139,7 +139,7 @@ def check_fixtures(ctx, folders: dict[str, Path]) -> None:
     for name, (run, expected_of) in FIXTURE_RUNS.items():
         expected = expected_of()
         cpu = run(folders[name], "cpu", False)
-        device = run(folders[name], ctx.device, False)
+        device = cpu if ctx.device == "cpu" else run(folders[name], ctx.device, False)  # the dry run: once
         row = {
             "vs_official": {k: rel_err(v, expected[k]) for k, v in device.items()},
             "vs_cpu": {k: rel_err(v, cpu[k]) for k, v in device.items()},
@@ -215,7 +215,7 @@ def check_predictions(ctx, folders: dict[str, Path]) -> None:
     for name, folder in models.items():
         start = time.perf_counter()
         cpu = _predict(folder, "cpu", "fp32", frames, resolution)
-        device = _predict(folder, ctx.device, "fp32", frames, resolution)
+        device = cpu if ctx.device == "cpu" else _predict(folder, ctx.device, "fp32", frames, resolution)
         row = {"fp32_device_vs_cpu": compare_predictions(device, cpu)}
         fp32 = row["fp32_device_vs_cpu"]
         ctx.check(

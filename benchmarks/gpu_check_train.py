@@ -160,15 +160,17 @@ def run_tiny_ddp(ctx) -> None:
         "stopped mid-run with a checkpoint",
         stopped_at is not None and stopped_at < 50 and not (stopped / "model.safetensors").exists(),
     )
-    resumed = subprocess.run(
+    resumed = subprocess.Popen(
         train_command(TINY, [*common, f"run_dir={stopped}"], resume=True),
-        capture_output=True,
-        text=True,
         env=_env(),
         cwd=ROOT,
-        timeout=max(30.0, ctx.left() - 5),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
     )
-    ctx.record({"resumed": {"returncode": resumed.returncode, "stderr_tail": resumed.stderr[-1500:]}})
+    resumed_err = _finish(resumed, max(10.0, ctx.left() - 5))  # killed (rc -9) when out of time
+    ctx.record({"resumed": {"returncode": resumed.returncode, "stderr_tail": resumed_err[-1500:]}})
     if resumed.returncode == 0 and first.returncode == 0:
         same, differ = equal_weights(unbroken / "model.safetensors", stopped / "model.safetensors")
         ctx.record({"resumed_differs_in": differ})
@@ -385,6 +387,8 @@ def run_throughput(ctx) -> None:
         recipe = derive_recipe(
             rates, grow, scenes, cpus, ctx.args.recipe_s, setup_s=90.0 if not quick else 5.0
         )
+        if quick:  # the dry run trains a few steps only
+            recipe["steps"] = min(recipe["steps"], 6)
         recipe["overrides"] = recipe_overrides(recipe, data)
         recipe["pregenerate_scenes"] = max(count, int(scenes["scenes_per_s"] * (5 if quick else 30)))
         ctx.record({"recipe": recipe})
@@ -462,7 +466,7 @@ def run_recipe(ctx) -> None:
     data["log"].update({"every": 1 if quick else 20})
     config = ctx.work / "recipe.yaml"
     save_config(from_dict(TrainConfig, data), config)
-    margin = 20.0 if quick else 75.0  # export and split after the stop
+    margin = 10.0 if quick else 75.0  # export and split after the stop
     # one process without DDP: under DDP the v2 recipe stops at its first step (its depth read-out
     # gets no gradient with dense_aux.depth_weight 0; benchmarks/README.md)
     process = subprocess.Popen(
