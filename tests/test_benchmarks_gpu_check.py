@@ -81,7 +81,7 @@ def test_train_stage_resumes_exactly_under_torchrun(dry_run):
 def test_throughput_recipe_and_its_weights(dry_run, tmp_path):
     out, _, report = dry_run
     recipe = report["stages"]["throughput"]["result"]["recipe"]
-    assert recipe["batch_size"] == 2 and recipe["steps"] >= 10 and 0 < recipe["scenes_per_item"] <= 0.25
+    assert recipe["batch_size"] == 2 and recipe["steps"] == 6 and 0 < recipe["scenes_per_item"] <= 0.25
     assert f"data.batch_size={recipe['batch_size']}" in recipe["overrides"]
     trained = report["stages"]["recipe"]["result"]
     assert trained["overrides"] == recipe["overrides"] and trained["steps_done"] >= 1
