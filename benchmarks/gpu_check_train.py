@@ -359,8 +359,9 @@ def run_throughput(ctx) -> None:
             break
         try:
             rates.append(train_rate(ctx, data, f"batch{batch}", batch, workers, steps, skip))
-        except torch.cuda.OutOfMemoryError as exc:
-            rates.append({"batch": batch, "error": f"out of memory: {str(exc)[:200]}"})
+        except Exception as exc:  # out of memory (the GPU is full) or a failed run: keep what was measured
+            rates.append({"batch": batch, "error": f"{type(exc).__name__}: {str(exc)[:300]}"})
+            ctx.record({"rates": rates})
             break
         ctx.record({"rates": rates})
         if len(rates) > 1 and (rates[-1]["samples_per_s"] or 0) < 1.1 * (rates[-2]["samples_per_s"] or 0):
@@ -380,12 +381,15 @@ def run_throughput(ctx) -> None:
                 },
             },
         }
-        grow = train_rate(ctx, growing, "growing", best["batch"], max(1, cpus - 1), steps, skip)
-        grow["scenes_per_item"] = 0.25
+        try:
+            grow = train_rate(ctx, growing, "growing", best["batch"], max(1, cpus - 1), steps, skip)
+            grow["scenes_per_item"] = 0.25
+        except Exception as exc:  # the recipe then rests on the pre-generated pool's rate
+            grow = {"error": f"{type(exc).__name__}: {str(exc)[:300]}"}
         ctx.record({"growing_pool": grow})
     if measured:
         recipe = derive_recipe(
-            rates, grow, scenes, cpus, ctx.args.recipe_s, setup_s=90.0 if not quick else 5.0
+            rates, grow, scenes, cpus, ctx.args.recipe_s, setup_s=120.0 if not quick else 5.0
         )
         if quick:  # the dry run trains a few steps only
             recipe["steps"] = min(recipe["steps"], 6)
