@@ -155,3 +155,18 @@ def test_recipe_derivation_and_part_splitting(tmp_path):
 def test_packages_listing_names_what_is_missing():
     proc = _run("--packages")
     assert proc.returncode == 0 and "torch" in proc.stdout and "embreex" in proc.stdout
+
+
+def test_shell_wrapper_lists_packages_and_runs_the_check(tmp_path):
+    """What the device machine runs: `bash benchmarks/gpu_check.sh ...` (the env stage alone here)."""
+    if list((ROOT / ".whl").glob("*.whl")):
+        pytest.skip("prepared wheels in .whl/ are for the GPU machine's Python 3.12")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PY": sys.executable}
+    proc = subprocess.run(
+        ["bash", str(ROOT / "benchmarks" / "gpu_check.sh"), "--device", "cpu", "--quick", "--stages", "env",
+         "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=300, env=env, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "threadpoolctl" in proc.stderr and "stage env        ok" in proc.stdout
+    assert json.loads((tmp_path / "gpu_check.json").read_text())["stages"]["env"]["status"] == "ok"
