@@ -1,7 +1,8 @@
 """Stage `cuda` of benchmarks/gpu_check.py: the official fixtures and `pano3d predict` on the device.
 
 1. fixtures (tests/fixtures/{must3r,pi3,panst3r}: official-format tiny checkpoints and the official
-   code's outputs), converted by `pano3d convert`, run on the device in fp32: every output within
+   code's outputs), converted by `pano3d convert`, run on the device in fp32 (IEEE: TF32 off, see
+   `ieee_fp32`; the error with PyTorch's TF32 defaults is reported beside it): every output within
    1e-4 (max |a - b| / max |b|, the parity tests' measure and bound) of the official one and of
    the same run on the CPU; in bf16 autocast: finite, its error reported;
 2. predictions (`pano3d.inference.loading.load_model` + `predict_frames`) of the converted folders
@@ -15,6 +16,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
@@ -39,6 +41,18 @@ def rel_err(actual: torch.Tensor, expected: torch.Tensor) -> float:
     """max |actual - expected| / max |expected| (the parity tests' measure)."""
     a, b = actual.detach().double().cpu(), expected.detach().double().cpu()
     return float((a - b).abs().max() / b.abs().max().clamp(min=1e-12))
+
+
+@contextlib.contextmanager
+def ieee_fp32():
+    """float32 as IEEE float32 on CUDA while the context lasts: PyTorch's default runs cuDNN
+    convolutions (the patch embeddings, the image branch) in TF32, about 1e-3 relative."""
+    saved = torch.backends.cudnn.allow_tf32, torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cudnn.allow_tf32 = torch.backends.cuda.matmul.allow_tf32 = False
+    try:
+        yield
+    finally:
+        torch.backends.cudnn.allow_tf32, torch.backends.cuda.matmul.allow_tf32 = saved
 
 
 def _precision(device: str, bf16: bool):
@@ -139,12 +153,16 @@ def check_fixtures(ctx, folders: dict[str, Path]) -> None:
     for name, (run, expected_of) in FIXTURE_RUNS.items():
         expected = expected_of()
         cpu = run(folders[name], "cpu", False)
-        device = cpu if ctx.device == "cpu" else run(folders[name], ctx.device, False)  # the dry run: once
+        with ieee_fp32():
+            device = cpu if ctx.device == "cpu" else run(folders[name], ctx.device, False)  # dry run: once
         row = {
             "vs_official": {k: rel_err(v, expected[k]) for k, v in device.items()},
             "vs_cpu": {k: rel_err(v, cpu[k]) for k, v in device.items()},
             "cpu_vs_official": {k: rel_err(v, expected[k]) for k, v in cpu.items()},
         }
+        if ctx.device != "cpu":  # what a user's fp32 run gets with PyTorch's TF32 defaults (reported)
+            default = run(folders[name], ctx.device, False)
+            row["tf32_default_vs_official"] = {k: rel_err(v, expected[k]) for k, v in default.items()}
         if _bf16_runs(ctx.device):
             bf16 = run(folders[name], ctx.device, True)
             row["bf16_vs_official"] = {k: rel_err(v.float(), expected[k]) for k, v in bf16.items()}
@@ -215,7 +233,8 @@ def check_predictions(ctx, folders: dict[str, Path]) -> None:
     for name, folder in models.items():
         start = time.perf_counter()
         cpu = _predict(folder, "cpu", "fp32", frames, resolution)
-        device = cpu if ctx.device == "cpu" else _predict(folder, ctx.device, "fp32", frames, resolution)
+        with ieee_fp32():
+            device = cpu if ctx.device == "cpu" else _predict(folder, ctx.device, "fp32", frames, resolution)
         row = {"fp32_device_vs_cpu": compare_predictions(device, cpu)}
         fp32 = row["fp32_device_vs_cpu"]
         ctx.check(
