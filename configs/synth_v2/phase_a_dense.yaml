@@ -26,6 +26,7 @@ task:
       dense_aux: {class_weight: 1.0, embed_weight: 1.0, depth_weight: 1.0}
     pool:
       root: data/synth_pool_v2
+      generator_version: pano3d-synth-1   # recipe v2 was trained on generator 1's scenes (kept reproducible)
       seed: 10000019
       frames: 16
       size: [224, 168]

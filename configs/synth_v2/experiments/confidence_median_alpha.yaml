@@ -32,6 +32,7 @@ task:
       online: {alpha: 1.0, alpha_mode: median}
     pool:
       root: data/synth_pool_conf
+      generator_version: pano3d-synth-1   # recipe v2 was trained on generator 1's scenes (kept reproducible)
       seed: 10000019
       frames: 16
       size: [224, 168]
