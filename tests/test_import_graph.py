@@ -21,7 +21,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("prediction", "data"),
     ("backbones", "heads"),
     ("model", "losses", "panst3r"),
-    ("export", "convert", "train"),
+    ("export", "convert", "train", "refine"),
     ("inference",),
     ("eval",),
     ("recipes",),  # recipe steps that predict and score with eval's code (phase D, real photos)

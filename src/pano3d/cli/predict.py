@@ -96,6 +96,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="replace an earlier output even if it holds files pano3d did not write (query/, notes)",
     )
+    parser.add_argument(
+        "--refine",
+        action="store_true",
+        help="bundle-adjust the cameras on image matches and re-fuse the cloud on them (docs/refine.md)",
+    )
+    parser.add_argument(
+        "--refine-matcher",
+        choices=("sift", "xfeat", "auto"),
+        default="sift",
+        help="--refine's matcher: COLMAP's SIFT (default) or XFeat + LighterGlue (pano3d[refine])",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -119,7 +130,17 @@ def build_options(args: argparse.Namespace):
         progress=not args.quiet,
         postprocess=post,
         **runtime_options(args),
+        refine=args.refine,
+        refine_options=refine_options(args),
     )
+
+
+def refine_options(args: argparse.Namespace):
+    if not args.refine:
+        return None
+    from pano3d.refine import RefineOptions
+
+    return RefineOptions(matcher=args.refine_matcher)
 
 
 def load_model(name: str, device: str):
@@ -180,7 +201,7 @@ def check_some_points_kept(prediction) -> None:
 
 def _console_note(note: str) -> bool:
     """The notes a user must see on the console: resizing, cropping and dropped points."""
-    return any(word in note for word in ("resized", "crop", "stretched", "dropped", "disagreed"))
+    return any(word in note for word in ("resized", "crop", "stretched", "dropped", "disagreed", "refine:"))
 
 
 def print_summary(prediction, out: Path, seconds: float) -> None:
@@ -218,8 +239,14 @@ def run(args: argparse.Namespace) -> int:
     )
     options = build_options(args)
     if args.stream:
+        if args.refine:
+            raise UserError("--refine is not available with --stream yet; drop one of them")
         return _run_streaming(args, options, start)
     frames = collect_inputs(args.inputs, every=args.every, fps=args.fps, max_frames=args.max_frames)
+    if args.refine:
+        from pano3d.refine import check_refinable
+
+        check_refinable(len(frames.images), options.refine_options)
     model = load_model(args.model, args.device)
     options = geometry_only_options(model, options, args.model)
     from pano3d.export.writer import ExportOptions, write_outputs
@@ -232,6 +259,8 @@ def run(args: argparse.Namespace) -> int:
 
     prediction = predict_frames(model, frames, options)
     check_some_points_kept(prediction)
+    if prediction.refinement is not None and prediction.refinement.get("status") != "refined":
+        sys.stderr.write(f"warning: --refine {prediction.notes[-1].removeprefix('refine: ')}\n")
     out = write_outputs(prediction, args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)
     return 0

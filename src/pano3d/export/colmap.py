@@ -6,7 +6,9 @@ images holds world-to-camera rotations as quaternions (qw qx qy qz, Hamilton, R 
 translations t, with x_cam = R x_world + t, and each frame's 2D observations; points3D holds a
 subsample of the confidence-filtered cloud, each point with its track (its own pixel, and the
 pixels of other frames that see it at their predicted depth: `pano3d.export.colmap_tracks`) and
-its mean reprojection error. The text and binary models hold the same data.
+its mean reprojection error. A refined prediction (`--refine`) carries measured feature tracks
+(`Prediction.sparse`): those are written instead, with their reprojection errors on the refined
+cameras. The text and binary models hold the same data.
 """
 
 from __future__ import annotations
@@ -79,12 +81,10 @@ def colmap_model(prediction: Prediction, stems: list[str], cloud: PointCloud) ->
         tvec.append(-w2c_rotation @ pose[:3, 3])
     K = prediction.intrinsics.astype(np.float64)
     params = np.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2] + PIXEL_CENTRE, K[:, 1, 2] + PIXEL_CENTRE], axis=1)
-    kept = valid_points(prediction, prediction.min_confidence)
-    depth = prediction.depth
-    if depth is None:  # camera z of the global points
-        w2c = np.linalg.inv(poses)
-        depth = np.einsum("nj,nhwj->nhw", w2c[:, 2, :3], prediction.points) + w2c[:, None, None, 2, 3]
-    tracks = build_tracks(cloud.xyz, cloud.source_index, poses, K, depth, kept)
+    if prediction.sparse is not None:
+        points = _measured_points(prediction)
+    else:
+        points = _cloud_points(prediction, cloud, poses, K)
     return ColmapModel(
         width=width,
         height=height,
@@ -92,13 +92,40 @@ def colmap_model(prediction: Prediction, stems: list[str], cloud: PointCloud) ->
         qvec=np.asarray(qvec),
         tvec=np.asarray(tvec),
         names=[f"{stem}.png" for stem in stems],
-        xyz=cloud.xyz.astype(np.float64),
-        rgb=cloud.rgb,
-        error=tracks.point_errors(len(cloud)),
-        obs_image=tracks.frame,
-        obs_point=tracks.point,
-        obs_xy=tracks.xy,
+        **points,
     )
+
+
+def _cloud_points(prediction: Prediction, cloud: PointCloud, poses: np.ndarray, K: np.ndarray) -> dict:
+    """The points of `cloud` with the tracks of `pano3d.export.colmap_tracks`."""
+    kept = valid_points(prediction, prediction.min_confidence)
+    depth = prediction.depth
+    if depth is None:  # camera z of the global points
+        w2c = np.linalg.inv(poses)
+        depth = np.einsum("nj,nhwj->nhw", w2c[:, 2, :3], prediction.points) + w2c[:, None, None, 2, 3]
+    tracks = build_tracks(cloud.xyz, cloud.source_index, poses, K, depth, kept)
+    return {
+        "xyz": cloud.xyz.astype(np.float64),
+        "rgb": cloud.rgb,
+        "error": tracks.point_errors(len(cloud)),
+        "obs_image": tracks.frame,
+        "obs_point": tracks.point,
+        "obs_xy": tracks.xy,
+    }
+
+
+def _measured_points(prediction: Prediction) -> dict:
+    """The prediction's measured tracks (`--refine`), observations sorted by frame, then point."""
+    sparse = prediction.sparse
+    order = np.lexsort((sparse.obs_point, sparse.obs_frame))
+    return {
+        "xyz": np.asarray(sparse.xyz, np.float64),
+        "rgb": np.asarray(sparse.rgb, np.uint8),
+        "error": np.asarray(sparse.error, np.float64),
+        "obs_image": np.asarray(sparse.obs_frame, np.int64)[order],
+        "obs_point": np.asarray(sparse.obs_point, np.int64)[order],
+        "obs_xy": np.asarray(sparse.obs_xy, np.float64)[order] + PIXEL_CENTRE,
+    }
 
 
 POINT_DECIMALS = 8  # points3D.txt X Y Z and ERROR, fixed-point (the .bin files keep full float64)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from pano3d.backbones.io import read_backbone_config
 from pano3d.inference.panst3r import predict_panst3r
-from pano3d.inference.predictor import Predictor
+from pano3d.inference.predictor import Predictor, refined
 from pano3d.model import Pano3D
 from pano3d.model.io import resolve_model_path
 from pano3d.panst3r.io import load_panst3r
@@ -34,7 +34,8 @@ def is_panst3r(model) -> bool:
 
 def predict_frames(model: Pano3D | PanSt3R, frames, options, predictor: Predictor | None = None):
     """frames (`InputFrames` or a list of (H, W, 3) uint8) -> `Prediction`: PanSt3R's inference for a
-    `PanSt3R`, else `predictor` (a `Predictor` of `model`, reused across calls) or a new one."""
+    `PanSt3R`, else `predictor` (a `Predictor` of `model`, reused across calls) or a new one; refined
+    on image matches when `options.refine`."""
     if is_panst3r(model):
-        return predict_panst3r(model, frames, options)
-    return (predictor or Predictor(model, options)).predict(frames)
+        return refined(predict_panst3r(model, frames, options), options, frames)
+    return refined((predictor or Predictor(model, options)).predict(frames), options, frames)

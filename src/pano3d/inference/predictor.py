@@ -30,6 +30,7 @@ from pano3d.inference.online import render_chunk, update_keyframes
 from pano3d.inference.postprocess import ModelOutputs, PostprocessConfig, build_prediction
 from pano3d.inference.resize import all_to_all_target_size, online_target_size, prepare_frames
 from pano3d.prediction import Prediction, resolve_min_confidence
+from pano3d.refine import RefineOptions, refine_prediction
 from pano3d.runtime.precision import Precision as RunPrecision
 from pano3d.runtime.precision import resolve_precision
 from pano3d.runtime.workload import model_workload
@@ -50,6 +51,8 @@ class PredictOptions:
       machine and model shape (`pano3d.runtime.precision`); "int8" = dynamic int8 linears (CPU).
     classes: a class set name or file replacing the model's classes (open vocabulary), or None.
     crop: centre-crop frames (online: to R x R) instead of resizing them whole (`inference.resize`).
+    refine: bundle-adjust the cameras on image matches and re-lift the dense result on them
+      (`pano3d.refine`, docs/refine.md); refine_options: how (None = `RefineOptions()`).
     """
 
     keyframes: int = 20
@@ -63,6 +66,8 @@ class PredictOptions:
     progress: bool = True
     crop: bool = False
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
+    refine: bool = False
+    refine_options: RefineOptions | None = None
 
     def validate(self) -> None:
         if self.keyframes < 1:
@@ -263,4 +268,14 @@ def predict(model, images, options: PredictOptions | None = None, **kwargs) -> P
         images = collect_inputs([images] if isinstance(images, (str, Path)) else list(images))
     elif not isinstance(images, InputFrames):
         images = list(np.asarray(images)) if isinstance(images, np.ndarray) else list(images)
-    return Predictor(model, options).predict(images)
+    return refined(Predictor(model, options).predict(images), options, images)
+
+
+def refined(prediction: Prediction, options: PredictOptions, frames=None) -> Prediction:
+    """`prediction` refined on image matches when `options.refine` (`pano3d.refine`), else itself.
+    frames: the decoded input it was predicted from (features are found at their full size)."""
+    if not options.refine:
+        return prediction
+    images = frames.images if isinstance(frames, InputFrames) else frames
+    originals = None if options.crop or images is None else [np.asarray(image) for image in images]
+    return refine_prediction(prediction, options.refine_options, originals)[0]

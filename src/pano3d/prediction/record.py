@@ -29,6 +29,7 @@ import torch
 
 from pano3d.errors import UserError
 from pano3d.prediction.masks import iter_mask_probability_tiles
+from pano3d.prediction.sparse import SparseTracks
 from pano3d.text.cache import embed_texts
 
 FORMAT_VERSION = 1
@@ -95,6 +96,8 @@ class Prediction:
     min_confidence: the confidence threshold of exported point clouds (and of segment extents).
     depth (N, H, W) float32 or None: per-view depth, the z of each frame's own-camera pointmap (the
     network's direct depth estimate, in the units of `points`; 0 = dropped pixel).
+    sparse: measured feature tracks on the cameras (`--refine`), or None; refinement: what `--refine`
+    did (`pano3d.refine.RefineReport.to_dict()`), or None when it was not asked for.
     """
 
     images: np.ndarray
@@ -118,6 +121,8 @@ class Prediction:
     text_encoder: str = ""
     text_template: str = "{}"
     depth: np.ndarray | None = None
+    sparse: SparseTracks | None = None
+    refinement: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -263,6 +268,10 @@ class Prediction:
         for key, (value, dtype) in optional.items():
             if value is not None:
                 arrays[key] = np.asarray(value, dtype)
+        if self.sparse is not None:
+            arrays.update(self.sparse.to_arrays())
+        if self.refinement is not None:
+            arrays["refinement_json"] = np.array(json.dumps(self.refinement))
         return arrays
 
     @classmethod
@@ -304,6 +313,10 @@ class Prediction:
                 text_encoder=str(arrays.get("text_encoder", "")),
                 text_template=str(arrays.get("text_template", "{}")),
                 depth=arrays.get("depth"),
+                sparse=SparseTracks.from_arrays(arrays),
+                refinement=(
+                    json.loads(str(arrays["refinement_json"])) if "refinement_json" in arrays else None
+                ),
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise UserError(

@@ -1,0 +1,139 @@
+"""Cameras rebuilt from the matches alone: pycolmap's incremental mapping (COLMAP's mapper).
+
+Used where the model's cameras are too far off to adjust from. The verified matches and keypoints
+go into a temporary COLMAP database (one SIMPLE_PINHOLE camera per frame, or one shared, started
+at the model's focal); the mapper registers frames, triangulates and bundle-adjusts. The largest
+model is returned in its own frame and scale (`pano3d.refine.align` registers it to the model's
+depth). Frames it does not register are marked unregistered.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from pano3d.refine.bundle import focal_of
+from pano3d.refine.matching import COLMAP_PIXEL_CENTRE
+from pano3d.refine.sparse import SparseScene
+from pano3d.refine.tracks import Tracks
+
+
+def incremental_mapping(
+    keypoints: list[np.ndarray],
+    pair_matches: dict[tuple[int, int], np.ndarray],
+    tracks: Tracks,
+    intrinsics: np.ndarray,
+    size: tuple[int, int],
+    shared: bool,
+    seed: int,
+) -> SparseScene | None:
+    """A `SparseScene` over `tracks` with the mapper's cameras and points, or None when it registers
+    fewer than two frames. size = (width, height)."""
+    import pycolmap
+
+    width, height = size
+    num = len(keypoints)
+    focal = focal_of(intrinsics)
+    K = np.asarray(intrinsics, np.float64)
+    with tempfile.TemporaryDirectory(prefix="pano3d-refine-") as tmp:
+        database = Path(tmp) / "database.db"
+        with pycolmap.Database.open(str(database)) as db:
+            camera_ids = []
+            for i in range(num):
+                if shared and i > 0:
+                    camera_ids.append(camera_ids[0])
+                    continue
+                f = float(np.median(focal)) if shared else float(focal[i])
+                camera = pycolmap.Camera.create_from_model_name(1, "SIMPLE_PINHOLE", f, width, height)
+                camera.params = [f, K[i, 0, 2] + COLMAP_PIXEL_CENTRE, K[i, 1, 2] + COLMAP_PIXEL_CENTRE]
+                camera.has_prior_focal_length = True
+                camera_ids.append(db.write_camera(camera))
+            rig_of = {}
+            for cid in sorted(set(camera_ids)):
+                rig = pycolmap.Rig()
+                rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cid))
+                rig_of[cid] = db.write_rig(rig)
+            for i in range(num):
+                image_id = db.write_image(pycolmap.Image(name=f"{i:06d}.png", camera_id=camera_ids[i]))
+                assert image_id == i + 1
+                frame = pycolmap.Frame()
+                frame.rig_id = rig_of[camera_ids[i]]
+                frame.add_data_id(
+                    pycolmap.data_t(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, camera_ids[i]), image_id)
+                )
+                db.write_frame(frame)
+                db.write_keypoints(
+                    image_id, (np.asarray(keypoints[i]) + COLMAP_PIXEL_CENTRE).astype(np.float32)
+                )
+            cameras = {cid: db.read_camera(cid) for cid in set(camera_ids)}
+            for (i, j), matches in pair_matches.items():
+                if not len(matches):
+                    continue
+                m = matches.astype(np.uint32)
+                db.write_matches(i + 1, j + 1, m)
+                # COLMAP's own two-view geometry (E / F / H, relative pose) for the mapper's start
+                geometry = pycolmap.estimate_two_view_geometry(
+                    cameras[camera_ids[i]],
+                    np.asarray(keypoints[i], np.float64) + COLMAP_PIXEL_CENTRE,
+                    cameras[camera_ids[j]],
+                    np.asarray(keypoints[j], np.float64) + COLMAP_PIXEL_CENTRE,
+                    m,
+                )
+                db.write_two_view_geometry(i + 1, j + 1, geometry)
+        options = pycolmap.IncrementalPipelineOptions()
+        options.multiple_models = False
+        options.extract_colors = False
+        options.num_threads = 1
+        options.random_seed = int(seed)
+        options.min_num_matches = 15
+        options.ba_refine_principal_point = False
+        options.ba_refine_focal_length = num >= 3  # as `refine.focal_observable`
+        options.mapper.abs_pose_refine_focal_length = num >= 3
+        options.ba_refine_extra_params = False
+        options.mapper.init_min_num_inliers = 50
+        options.mapper.init_min_tri_angle = 1.0
+        (Path(tmp) / "images").mkdir()
+        (Path(tmp) / "out").mkdir()
+        reconstructions = pycolmap.incremental_mapping(
+            str(database), str(Path(tmp) / "images"), str(Path(tmp) / "out"), options
+        )
+    if not reconstructions:
+        return None
+    rec = max(reconstructions.values(), key=lambda r: r.num_reg_images())
+    if rec.num_reg_images() < 2:
+        return None
+    return _scene_from_mapper(rec, tracks, K, num)
+
+
+def _scene_from_mapper(rec, tracks: Tracks, intrinsics: np.ndarray, num: int) -> SparseScene:
+    """Cameras of the mapper's registered images; each track's point = the mapper's 3D point that
+    most of its observations see (NaN where none)."""
+    K = np.array(intrinsics, np.float64)
+    poses = np.tile(np.eye(4), (num, 1, 1))
+    registered = np.zeros(num, bool)
+    point_of_obs = np.full(len(tracks.track), -1, np.int64)
+    for image_id, image in rec.images.items():
+        if not image.has_pose:
+            continue
+        i = image_id - 1
+        registered[i] = True
+        f, cx, cy = rec.cameras[image.camera_id].params
+        K[i] = [[f, 0, cx - COLMAP_PIXEL_CENTRE], [0, f, cy - COLMAP_PIXEL_CENTRE], [0, 0, 1]]
+        w2c = np.eye(4)
+        w2c[:3, :4] = image.cam_from_world().matrix()
+        poses[i] = np.linalg.inv(w2c)
+        rows = np.flatnonzero(tracks.frame == i)
+        for r in rows:
+            p2d = image.points2D[int(tracks.keypoint[r])]
+            if p2d.has_point3D():
+                point_of_obs[r] = p2d.point3D_id
+    xyz = np.full((tracks.num_tracks, 3), np.nan)
+    for k in range(tracks.num_tracks):
+        ids = point_of_obs[tracks.track == k]
+        ids = ids[ids >= 0]
+        if len(ids):
+            values, counts = np.unique(ids, return_counts=True)
+            xyz[k] = rec.points3D[int(values[counts.argmax()])].xyz
+    return SparseScene(K, poses, tracks, xyz, registered)
