@@ -68,6 +68,11 @@ def main() -> int:
     parser.add_argument("--model", default="pano3d-synth-small")
     parser.add_argument("--matcher", default="auto", choices=("auto", "xfeat", "sift"))
     parser.add_argument("--perturb", help="LO,HI,F: exact depth with cameras rotated LO..HI deg, focal x F")
+    parser.add_argument(
+        "--generator",
+        default="pano3d-synth-1",
+        help="scene generator version (docs/refine.md: pano3d-synth-1)",
+    )
     parser.add_argument("-o", "--output", help="JSON report")
     args = parser.parse_args()
     import pano3d
@@ -79,7 +84,12 @@ def main() -> int:
         model = load_model(args.model)
     rows = []
     for index in range(args.scenes):
-        scene = generate_scene(scene_seed(args.seed, index), frames=args.frames, size=parse_size(args.size))
+        scene = generate_scene(
+            scene_seed(args.seed, index),
+            frames=args.frames,
+            size=parse_size(args.size),
+            version=args.generator,
+        )
         start = time.perf_counter()
         if args.perturb:
             from support.refine_support import perturbed_cameras, scene_prediction

@@ -86,5 +86,9 @@ def relative_rotation_errors(
     return np.asarray(out)
 
 
+# the generator version the numbers of docs/refine.md were measured on
+SCENE_VERSION = "pano3d-synth-1"
+
+
 def make_scene(seed: int = 3, frames: int = 8, size: tuple[int, int] = (224, 168)) -> SceneData:
-    return generate_scene(seed, frames=frames, size=size, threads=1)
+    return generate_scene(seed, frames=frames, size=size, threads=1, version=SCENE_VERSION)
