@@ -9,6 +9,7 @@ import torch
 
 from pano3d.backbones.base import GeometryOutput
 from pano3d.errors import UserError
+from pano3d.geometry.transforms import points_in_view_frame
 from pano3d.losses.config import OnlineGeometryConfig
 from pano3d.losses.geometry_online import online_geometry_loss, online_geometry_loss_from_batch
 from support.losses_geometry_scene import make_scene
@@ -118,3 +119,39 @@ def test_median_alpha_puts_the_optimal_confidence_at_alpha_median_over_error():
 def test_alpha_mode_is_validated():
     with pytest.raises(UserError, match="alpha_mode"):
         OnlineGeometryConfig(alpha_mode="mean").validate()
+
+
+def _scene_with_a_view_facing_away() -> dict:
+    """Views 0 and 1 share one camera; view 2 turns 180 degrees about y (sees nothing of view 0)."""
+    scene = make_scene(batch=1, views=3, height=12, width=16, smooth=True)
+    poses = scene["camera_poses"].clone()
+    poses[0, 1] = poses[0, 0]
+    turn = torch.diag(torch.tensor([-1.0, 1.0, -1.0, 1.0]))
+    poses[0, 2] = poses[0, 0] @ turn
+    scene["camera_poses"] = poses
+    scene["global"] = points_in_view_frame(scene["local"], poses, 0)
+    return scene
+
+
+def test_views_without_overlap_leave_only_the_global_term():
+    scene = _scene_with_a_view_facing_away()
+    wrong = scene["global"].clone()
+    # view 2's global points rotated about the reference origin: wrong pose, same point norms (so
+    # the prediction's normalisation factor is unchanged)
+    quarter = torch.tensor([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    wrong[0, 2] = wrong[0, 2] @ quarter.T
+    ones = torch.ones(scene["depth"].shape)
+    keep_all = _loss(scene, wrong, scene["local"], ones)
+    assert float(keep_all["loss_global"]) > 0.05
+    cfg = OnlineGeometryConfig(min_reference_overlap=0.05)
+    masked = _loss(scene, wrong, scene["local"], ones, config=cfg)
+    assert float(masked["loss_global"]) == pytest.approx(0.0, abs=1e-5)
+    # the local term keeps every view: a wrong local pointmap of view 2 still costs
+    bad_local = scene["local"].clone()
+    bad_local[0, 2] *= 1.5
+    assert float(_loss(scene, scene["global"], bad_local, ones, config=cfg)["loss_local"]) > 0.01
+
+
+def test_min_reference_overlap_is_validated():
+    with pytest.raises(UserError, match="min_reference_overlap"):
+        OnlineGeometryConfig(min_reference_overlap=1.5).validate()

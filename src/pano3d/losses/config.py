@@ -61,10 +61,20 @@ class OnlineGeometryConfig:
     # small default model did: docs/results.md); "median" with alpha 1 keeps C > 1 on the better
     # half of the points, ranked by their error.
     alpha_mode: str = "absolute"
+    # views that share less than this with the reference view (GT depth reprojection, the
+    # `two_phase.view_overlap` test) leave the global term (their local term stays): their pose
+    # cannot be read from the images (issue 27: 60-90 deg pairs of the procedural scans share a
+    # median 9 %, pairs beyond 90 deg nothing). 0 keeps every view (MUSt3R; the v2 recipe).
+    min_reference_overlap: float = 0.0
 
     def validate(self) -> None:
         if self.alpha < 0:
             raise UserError(f"config key 'online.alpha': must be >= 0, got {self.alpha}")
+        if not 0.0 <= self.min_reference_overlap <= 1.0:
+            raise UserError(
+                "config key 'online.min_reference_overlap': must be in [0, 1], "
+                f"got {self.min_reference_overlap}"
+            )
         if self.alpha_mode not in ("absolute", "median"):
             raise UserError(
                 f"config key 'online.alpha_mode': 'absolute' or 'median', got {self.alpha_mode!r}"

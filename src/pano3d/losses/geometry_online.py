@@ -7,8 +7,9 @@ camera's frame), both weighted by the same confidence:
     l_p    = || f(X_p / z_pred) - f(X^gt_p / z_gt) ||_2,      f = log-norm (or identity)
     L_term = mean_{valid p} ( C_p * l_p - alpha * log C_p ),   L_geo = L_global + L_local
 
-(`alpha_mode: median` replaces alpha by alpha * median_p(l_p), without gradient: see
-`OnlineGeometryConfig`.)
+(`alpha_mode: median` replaces alpha by alpha * median_p(l_p), without gradient; with
+`min_reference_overlap` > 0 the views that share less than that with the reference view leave
+L_global: see `OnlineGeometryConfig`.)
 
 z_gt is the mean distance of the valid GT global points over all views of a sequence; z_pred is the
 same statistic of the predicted global points (or z_gt when `metric_scale`). The local pointmaps
@@ -24,6 +25,7 @@ from pano3d.errors import UserError
 from pano3d.geometry.transforms import points_in_view_frame
 from pano3d.losses.config import OnlineGeometryConfig
 from pano3d.losses.gt_geometry import average_distance, gt_local_points, log_norm
+from pano3d.losses.two_phase import view_overlap
 
 
 def _confidence_weighted(
@@ -39,6 +41,19 @@ def _confidence_weighted(
     if alpha_mode == "median":
         alpha = alpha * distance.detach().median()
     return (distance * conf - alpha * torch.log(conf)).mean()
+
+
+def _sees_reference(
+    depth: torch.Tensor, intrinsics: torch.Tensor, camera_poses: torch.Tensor, reference: int, config
+) -> torch.Tensor:
+    """(B, N, 1, 1) bool: the view shares at least `min_reference_overlap` with the reference view."""
+    with torch.no_grad():
+        overlap = torch.stack([
+            view_overlap(depth[b].float().nan_to_num(0.0), intrinsics[b], camera_poses[b],
+                         torch.tensor([reference]))
+            for b in range(depth.shape[0])
+        ])  # fmt: skip
+    return (overlap >= config.min_reference_overlap)[:, :, None, None]
 
 
 def online_geometry_loss(
@@ -84,7 +99,11 @@ def online_geometry_loss(
         pred_global, pred_local = log_norm(pred_global), log_norm(pred_local)
         gt_global, gt_local = log_norm(gt_global), log_norm(gt_local)
     alpha, mode = config.alpha, config.alpha_mode
-    loss_global = _confidence_weighted((pred_global - gt_global).norm(dim=-1), conf, valid, alpha, mode)
+    global_valid = valid
+    if config.min_reference_overlap > 0:
+        global_valid = valid & _sees_reference(depth, intrinsics, camera_poses, reference_view, config)
+    global_error = (pred_global - gt_global).norm(dim=-1)
+    loss_global = _confidence_weighted(global_error, conf, global_valid, alpha, mode)
     loss_local = _confidence_weighted((pred_local - gt_local).norm(dim=-1), conf, valid, alpha, mode)
     return {"loss_geo": loss_global + loss_local, "loss_global": loss_global, "loss_local": loss_local}
 

@@ -115,6 +115,30 @@ def parse_size(text: str) -> tuple[int, int]:
     return width, height
 
 
+def scene_layout(
+    seed: int,
+    frames: int = DEFAULT_FRAMES,
+    size: tuple[int, int] = DEFAULT_SIZE,
+    shadows: bool = True,
+    version: str = GENERATOR_VERSION,
+) -> tuple[SceneGeometry, Renderer, np.ndarray, np.ndarray]:
+    """Everything of `generate_scene` but the rendering: (geometry, renderer, camera-to-world poses
+    (F, 4, 4), intrinsics (F, 3, 3)); the poses are those `generate_scene` renders (~0.2 s a scene)."""
+    if frames < 1:
+        raise UserError(f"frames must be >= 1, got {frames}")
+    if version not in MAX_TURN_DEG:
+        raise UserError(f"unknown generator version {version!r}; known: {', '.join(MAX_TURN_DEG)}")
+    width, height = size
+    rng = np.random.default_rng(int(seed))
+    geometry = build_scene(rng)
+    renderer = Renderer(geometry, shadows=shadows, exposure=float(rng.uniform(0.9, 1.2)))
+    c2w, intrinsics = camera_path(
+        rng, geometry, frames, width, height,
+        first_hit=renderer.caster.first_hit, max_turn_deg=MAX_TURN_DEG[version],
+    )  # fmt: skip
+    return geometry, renderer, c2w, intrinsics
+
+
 def generate_scene(
     seed: int,
     frames: int = DEFAULT_FRAMES,
@@ -130,18 +154,8 @@ def generate_scene(
     at most 4); the arrays do not depend on it. version: a key of `MAX_TURN_DEG` (recorded in the
     scene's meta.json as `generator_version`).
     """
-    if frames < 1:
-        raise UserError(f"frames must be >= 1, got {frames}")
-    if version not in MAX_TURN_DEG:
-        raise UserError(f"unknown generator version {version!r}; known: {', '.join(MAX_TURN_DEG)}")
     width, height = size
-    rng = np.random.default_rng(int(seed))
-    geometry = build_scene(rng)
-    renderer = Renderer(geometry, shadows=shadows, exposure=float(rng.uniform(0.9, 1.2)))
-    c2w, intrinsics = camera_path(
-        rng, geometry, frames, width, height,
-        first_hit=renderer.caster.first_hit, max_turn_deg=MAX_TURN_DEG[version],
-    )  # fmt: skip
+    geometry, renderer, c2w, intrinsics = scene_layout(seed, frames, size, shadows, version)
     rendered = renderer.render_many(c2w, intrinsics, width, height, threads)
     return SceneData(
         name=name or f"synth_{int(seed):010d}",
