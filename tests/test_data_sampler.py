@@ -69,3 +69,22 @@ def test_subsample_every_kth():
 def test_bad_config():
     with pytest.raises(UserError, match="min_stride"):
         sample_sequence(list(range(50)), SequenceSamplerConfig(min_stride=3, max_stride=2), 0, 0)
+
+
+def test_stride_curriculum_widens_from_min_to_max_stride():
+    cfg = SequenceSamplerConfig(num_frames=4, min_stride=1, max_stride=5, stride_ramp_items=1000)
+    frame_ids = list(range(100))
+
+    def strides(indices):
+        draws = [sample_sequence(frame_ids, cfg, 0, i) for i in indices]
+        return {d[1] - d[0] for d in draws}
+
+    assert strides(range(0, 200)) == {1}  # max stride 1 + int(4 * i / 1000) = 1 below item 250
+    assert strides(range(500, 700)) <= {1, 2, 3}
+    assert strides(range(1000, 1300)) == {1, 2, 3, 4, 5}
+    assert [cfg.max_stride_at(i) for i in (0, 250, 500, 999, 1000, 10**6)] == [1, 2, 3, 4, 5, 5]
+    # off (the default): every item draws from the whole range, with the draws of before
+    plain = SequenceSamplerConfig(num_frames=4, min_stride=1, max_stride=5)
+    assert {plain.max_stride_at(i) for i in (0, 10**6)} == {5}
+    with pytest.raises(UserError, match="stride_ramp_items"):
+        sample_sequence(frame_ids, SequenceSamplerConfig(stride_ramp_items=-1), 0, 0)
