@@ -7,7 +7,8 @@ Trains from `--init` (default: the recipe-v2 phase-B checkpoint) with `pano3d tr
 the first `--train-scenes` scene folders of `--train`, then reports per evaluation set (`ROOT` or
 `ROOT:K` for its first K scenes, `--eval-frames` frames from frame 0 every `--eval-stride`):
 
-* RRA@5/15/30: share of all frame pairs whose relative rotation error is within the threshold
+* RRA@5/15/30: share of all frame pairs whose relative rotation error is below the threshold
+  (`pano3d.eval.cameras.pair_errors`, the camera protocol of `pano3d eval`)
   (the cameras of `pano3d predict`: Weiszfeld focal + robust Procrustes of local onto global
   pointmaps), and the same share for a prediction of identity rotations (what a collapsed model
   scores);
@@ -33,6 +34,7 @@ import torch
 
 from pano3d.config import from_dict
 from pano3d.data.reader import SceneFolder, list_scene_folders
+from pano3d.eval.cameras import THRESHOLDS, pair_errors, rotation_angle_deg
 from pano3d.inference.predictor import cameras_from_geometry
 from pano3d.losses.config import OnlineGeometryConfig
 from pano3d.losses.geometry_online import online_geometry_loss
@@ -41,24 +43,11 @@ from pano3d.train.config import TrainConfig
 from pano3d.train.trainer import Trainer
 
 PHASE_B = "training/synth_v2/phase_b"
-THRESHOLDS = (5, 15, 30)
-
-
-def rotation_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """Relative-rotation error over all pairs i < j: poses (N, 4, 4) each -> (N (N - 1) / 2,) degrees."""
-    i, j = np.triu_indices(len(gt), k=1)
-
-    def relative(p):
-        return np.swapaxes(p[i, :3, :3], -1, -2) @ p[j, :3, :3]
-
-    diff = np.swapaxes(relative(pred), -1, -2) @ relative(gt)
-    return np.degrees(np.arccos(np.clip((np.trace(diff, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
 
 
 def consecutive_rotations(poses: np.ndarray) -> list[float]:
     rel = np.swapaxes(poses[:-1, :3, :3], -1, -2) @ poses[1:, :3, :3]
-    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1)
-    return [round(float(a), 1) for a in np.degrees(np.arccos(cos))]
+    return [round(float(a), 1) for a in rotation_angle_deg(rel)]
 
 
 def eval_scene(backbone, folder: Path, frames: int, stride: int) -> dict:
@@ -71,13 +60,13 @@ def eval_scene(backbone, folder: Path, frames: int, stride: int) -> dict:
         memory, update = backbone.update(enc)
         render = backbone.render(enc, memory)
     out = {"scene": folder.name, "frames": ids, "gt_consecutive": consecutive_rotations(gt)}
-    identity = rotation_errors(np.repeat(np.eye(4)[None], len(gt), axis=0), gt)
+    identity = pair_errors(gt, np.repeat(np.eye(4)[None], len(gt), axis=0))[0]
     out["identity_rra15"] = float((identity <= 15).mean())
     batch = {k: sample[k][None] for k in ("depth", "intrinsics", "camera_poses")}
     for name, geo in (("update", update), ("render", render)):
         _, poses = cameras_from_geometry(geo.local_points[0], geo.points[0], geo.conf[0])
         poses = poses.double().numpy()
-        errors = rotation_errors(poses, gt)
+        errors = pair_errors(gt, poses)[0]
         out[name] = {f"rra{t}": float((errors <= t).mean()) for t in THRESHOLDS}
         out[name]["consecutive"] = consecutive_rotations(poses)
         out[name].update(pointmap_errors(geo, batch))

@@ -29,22 +29,21 @@ from pano3d.data.reader import SceneFolder, list_scene_folders
 from pano3d.data.sampler import SequenceSamplerConfig, sample_sequence
 from pano3d.data.synth.generate import scene_layout, scene_seed
 from pano3d.data.synth.pool import PoolDataset, SynthPoolConfig
+from pano3d.eval.cameras import rotation_angle_deg
 from pano3d.losses.two_phase import view_overlap
 
 BINS = (0, 5, 15, 30, 60, 90, 180.01)
 
 
-def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def relative_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle of R_a^T R_b: poses (..., 4, 4) (or rotations (..., 3, 3)) -> (...) degrees."""
-    rel = np.swapaxes(a[..., :3, :3], -1, -2) @ b[..., :3, :3]
-    cos = (np.trace(rel, axis1=-2, axis2=-1) - 1) / 2
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return rotation_angle_deg(np.swapaxes(a[..., :3, :3], -1, -2) @ b[..., :3, :3])
 
 
 def pair_angles(poses: np.ndarray) -> np.ndarray:
     """All i < j relative-rotation angles of (N, 4, 4) poses -> (N (N - 1) / 2,) degrees."""
     i, j = np.triu_indices(len(poses), k=1)
-    return rotation_angle_deg(poses[i], poses[j])
+    return relative_angle_deg(poses[i], poses[j])
 
 
 def histogram(angles: np.ndarray) -> dict:
@@ -72,7 +71,7 @@ class PoseCache:
 
 def jump_summary(all_poses: list[np.ndarray]) -> dict:
     """Largest consecutive-frame turn per scene."""
-    worst = np.array([rotation_angle_deg(p[:-1], p[1:]).max() for p in all_poses])
+    worst = np.array([relative_angle_deg(p[:-1], p[1:]).max() for p in all_poses])
     return {
         "scenes": len(worst),
         "with_turn_over_45deg": int((worst > 45).sum()),
@@ -95,7 +94,7 @@ def training_stats(path: str, items: int, cache: PoseCache) -> dict:
         scenes[index] = poses
         frames = sample_sequence(list(range(pool_cfg.frames)), sampler, 0, int(item))
         seq = poses[frames]
-        ref.append(rotation_angle_deg(seq[:1], seq[1:]))
+        ref.append(relative_angle_deg(seq[:1], seq[1:]))
         pair = pair_angles(seq)
         pairs.append(pair)
         seqs_over_90 += int(pair.max() > 90)
@@ -117,7 +116,7 @@ def heldout_stats(seed: int, scenes: int, frames: int, size: tuple[int, int], ca
         "heldout_seed": seed,
         "scenes": scenes,
         "frames": frames,
-        "view_vs_frame0": histogram(np.concatenate([rotation_angle_deg(p[:1], p[1:]) for p in all_poses])),
+        "view_vs_frame0": histogram(np.concatenate([relative_angle_deg(p[:1], p[1:]) for p in all_poses])),
         "all_pairs": histogram(np.concatenate([pair_angles(p) for p in all_poses])),
         "jumps": jump_summary(all_poses),
     }
@@ -134,7 +133,7 @@ def overlap_stats(roots: list[str]) -> dict:
             for i in range(len(poses) - 1):
                 share = view_overlap(sample["depth"], sample["intrinsics"], sample["camera_poses"],
                                      torch.tensor([i]))  # fmt: skip
-                angles.append(rotation_angle_deg(poses[i : i + 1], poses[i + 1 :]))
+                angles.append(relative_angle_deg(poses[i : i + 1], poses[i + 1 :]))
                 overlaps.append(share[i + 1 :].numpy())
     angles, overlaps = np.concatenate(angles), np.concatenate(overlaps)
     out = {"pairs": int(angles.size)}

@@ -44,6 +44,7 @@ task:
       dense_aux: {class_weight: 1.0, embed_weight: 1.0, depth_weight: 0.5}
     pool:
       root: data/synth_pool_v3
+      generator_version: pano3d-synth-2   # bounded turns between frames (issue 27 item 4)
       seed: 10000019
       frames: 16
       size: [224, 168]
