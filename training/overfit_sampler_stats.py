@@ -59,14 +59,15 @@ def histogram(angles: np.ndarray) -> dict:
 
 
 class PoseCache:
-    def __init__(self, version: str) -> None:
-        self.version = version
-        self.poses: dict[int, np.ndarray] = {}
+    def __init__(self, forced: str | None) -> None:
+        self.forced = forced
+        self.poses: dict[tuple[int, str], np.ndarray] = {}
 
-    def get(self, seed: int, frames: int, size: tuple[int, int]) -> np.ndarray:
-        if seed not in self.poses:
-            self.poses[seed] = scene_layout(seed, frames, size, version=self.version)[2]
-        return self.poses[seed]
+    def get(self, seed: int, frames: int, size: tuple[int, int], version: str | None = None) -> np.ndarray:
+        version = self.forced or version or "pano3d-synth-1"
+        if (seed, version) not in self.poses:
+            self.poses[seed, version] = scene_layout(seed, frames, size, version=version)[2]
+        return self.poses[seed, version]
 
 
 def jump_summary(all_poses: list[np.ndarray]) -> dict:
@@ -90,7 +91,8 @@ def training_stats(path: str, items: int, cache: PoseCache) -> dict:
     ref, pairs, seqs_over_90, scenes = [], [], 0, {}
     for item in np.linspace(0, total - 1, items).round().astype(int):
         index = dataset.scene_index(int(item))
-        poses = cache.get(scene_seed(pool_cfg.seed, index), pool_cfg.frames, tuple(pool_cfg.size))
+        seed = scene_seed(pool_cfg.seed, index)
+        poses = cache.get(seed, pool_cfg.frames, tuple(pool_cfg.size), pool_cfg.generator_version)
         scenes[index] = poses
         frames = sample_sequence(list(range(pool_cfg.frames)), sampler, 0, int(item))
         seq = poses[frames]
@@ -100,6 +102,7 @@ def training_stats(path: str, items: int, cache: PoseCache) -> dict:
         seqs_over_90 += int(pair.max() > 90)
     return {
         "config": path,
+        "generator_version": cache.forced or pool_cfg.generator_version,
         "items_sampled": items,
         "items_in_run": total,
         "sampler": options.get("sampler", {}),
@@ -153,8 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=formatter)
     parser.add_argument("configs", nargs="*", help="training YAML files with a task.options.pool")
     parser.add_argument("--items", type=int, default=2000, help="training items read per config")
-    parser.add_argument("--version", default="pano3d-synth-1",
-                        help="trajectory generator of the scenes (recipe v2 and its held-out set: v1)")
+    parser.add_argument("--version", default=None,
+                        help="trajectory generator of all scenes read (default: each training config's "
+                        "pool.generator_version, and pano3d-synth-1, v2's held-out set, for held-out)")
     parser.add_argument("--heldout-seed", type=int, default=4000037)
     parser.add_argument("--heldout-scenes", type=int, default=20)
     parser.add_argument("--heldout-frames", type=int, default=16)
@@ -166,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     cache = PoseCache(args.version)
     width, height = (int(v) for v in args.heldout_size.split("x"))
     report = {
-        "generator_version": args.version,
+        "generator_version_forced": args.version,
         "overlap_vs_rotation": overlap_stats(args.overlap) if args.overlap else None,
         "training": [training_stats(c, args.items, cache) for c in args.configs],
         "heldout": None,
