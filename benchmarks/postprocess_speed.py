@@ -1,8 +1,8 @@
-"""Post-processing (`build_prediction`) and export (`Prediction.save`) throughput in points/s.
+"""Post-processing (`build_prediction`) and export (`pano3d.save`) throughput in points/s.
 
 Random model outputs of N frames at H x W with K queries and C classes (mask logits at 1/4 of the
 frame size, as the head produces), then `build_prediction` (semantic + panoptic inference, tiled)
-and `Prediction.save` (all default exports) into a temporary folder. Wall and CPU time, the load
+and `pano3d.save` (all default exports) into a temporary folder. Wall and CPU time, the load
 average and the machine are recorded.
 
     python benchmarks/postprocess_speed.py --frames 10 50 --size 224 --queries 50 --classes 20 \
@@ -46,6 +46,7 @@ def main() -> None:
     parser.add_argument("--classes", type=int, default=20)
     parser.add_argument("-o", "--output", default="benchmarks/results/postprocess_speed.json")
     args = parser.parse_args()
+    from pano3d.export.writer import write_outputs
     from pano3d.inference.postprocess import build_prediction
     from pano3d.utils.machine import machine_info
 
@@ -63,7 +64,7 @@ def main() -> None:
         post_wall, post_cpu = time.perf_counter() - wall, time.process_time() - cpu
         with tempfile.TemporaryDirectory() as tmp:
             wall, cpu = time.perf_counter(), time.process_time()
-            prediction.save(Path(tmp) / "out")
+            write_outputs(prediction, Path(tmp) / "out")
             save_wall, save_cpu = time.perf_counter() - wall, time.process_time() - cpu
         points = frames * args.size * args.size
         row = {

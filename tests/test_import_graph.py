@@ -34,8 +34,6 @@ LAYER_OF = {package: rank for rank, packages in enumerate(LAYERS) for package in
 LAZY_ALLOWED = {
     ("pano3d", "pano3d.inference.predictor"): "pano3d.predict, loaded on first use (start-up time)",
     ("pano3d", "pano3d.export.writer"): "pano3d.save, loaded on first use (start-up time)",
-    ("pano3d.model.pano3d", "pano3d.inference.predictor"): "deprecated Pano3D.predict shim",
-    ("pano3d.prediction.record", "pano3d.export.writer"): "deprecated Prediction.save shim",
 }
 START_UP_COMMENT = "start-up"
 

@@ -103,8 +103,7 @@ def test_python_api_predict_and_query(assets):
     relevance = pred.query(["sofa", "ceiling lamp"])
     assert relevance.shape == (2, 4, 64, 64)
     assert not np.allclose(relevance[0], relevance[1])
-    with pytest.warns(DeprecationWarning, match="pano3d.predict"):
-        again = model.predict(list(scene.images), resolution=64)  # the deprecated method still works
+    again = pano3d.predict(model, np.stack(scene.images), resolution=64)  # an (N, H, W, 3) array
     np.testing.assert_array_equal(pred.points, again.points)  # deterministic
 
 
@@ -155,7 +154,7 @@ def test_export_threshold_follows_the_model_recommendation(assets):
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])  # dense weights; bf16 prepacked
 def test_cpu_prediction_uses_onednn_linears_with_unchanged_outputs(assets, precision, monkeypatch):
-    from pano3d.inference import predictor as predictor_module
+    from pano3d.inference import runner as predictor_module
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.layers import onednn_linear
     from pano3d.runtime import linear_modes
@@ -204,7 +203,7 @@ def test_bf16_prediction_stays_near_fp32(assets):
     Measured on the AVX2 EPYC (random-weight tiny model, scene 13): 13 of 20480 pixels changed
     side (residual 0.5008 fp32 vs 0.4941 bf16 at rtol 0.5), moving up to 1.45 (14.6 % of the
     largest |coordinate|, 9.98); every other pixel within 0.166, 99th percentile 0.047 (0.47 %)."""
-    from pano3d.inference import predictor as predictor_module
+    from pano3d.inference import runner as predictor_module
     from pano3d.inference.predictor import PredictOptions, Predictor
     from pano3d.runtime.precision import Precision
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -13,10 +14,10 @@ from PIL import Image
 from pano3d.cli.main import main
 from pano3d.data.synth.generate import generate_scene
 from pano3d.inference.inputs import InputFrames
-from pano3d.inference.panst3r import predict_panst3r
-from pano3d.inference.prediction import Prediction
+from pano3d.inference.loading import predict_panst3r
 from pano3d.inference.predictor import PredictOptions
 from pano3d.panst3r.io import load_panst3r
+from pano3d.prediction import Prediction
 from support.eval_support import eval_model_on_synth
 from support.panst3r_support import CLASSES, FIXTURE, convert_fixture, dinov2_config_folder, rel_err, scene
 
@@ -128,3 +129,71 @@ def test_eval_runs_the_converted_folder(assets, tmp_path):
 
     arrays = predict_for_eval(str(assets / "model"), data / "scene_0000")
     assert arrays["points"].shape[0] == 4 and arrays["instance"].shape == arrays["semantic"].shape
+
+
+def test_prediction_drops_non_finite_and_far_points_like_pano3d(assets, monkeypatch):
+    """Issue 28: only Pano3D's path cleaned its geometry; a PanSt3R prediction kept NaN and far points."""
+    from pano3d.inference.panst3r import PanSt3RRunner
+
+    geometry = PanSt3RRunner._geometry
+
+    def broken(self, raws):
+        out = geometry(self, raws)
+        out["points"][0, 3, 5] = float("nan")  # a non-finite pixel of frame 0
+        out["points"][0, 7, 9] = 1e6  # a point absurdly far from the scene
+        return out
+
+    monkeypatch.setattr(PanSt3RRunner, "_geometry", broken)
+    model = load_panst3r(assets / "model")
+    images = list(generate_scene(11, frames=6, size=(96, 64)).images)
+    pred = predict_panst3r(model, images, PredictOptions(keyframes=4, resolution=96))
+    assert pred.confidence[0, 3, 5] == 0 and (pred.points[0, 3, 5] == 0).all()
+    assert pred.confidence[0, 7, 9] == 0 and pred.points[0, 7, 9, 0] == 1e6  # kept, never exported
+    assert not pred.kept()[0, 3, 5] and not pred.kept()[0, 7, 9]
+    assert any("1 pixel(s) had a non-finite" in n for n in pred.notes)
+    assert any("scene radii" in n for n in pred.notes)
+
+
+def test_stream_segments_equal_the_whole_sequence_segments(assets, tmp_path):
+    """Issue 28: with --stream a PanSt3R folder switched to pano3d's post-processing (and other
+    keyframes); now it runs its official post-processing pass by pass, with the same result."""
+    # standard_v2 on scene 3 gives segments with the random fixture weights (v1 gives none)
+    folder = tmp_path / "v2"
+    shutil.copytree(assets / "model", folder)
+    config = json.loads((folder / "config.json").read_text())
+    config["config"]["postprocess"] = "standard_v2"
+    (folder / "config.json").write_text(json.dumps(config))
+    images = tmp_path / "images"
+    images.mkdir()
+    for i, image in enumerate(generate_scene(3, frames=6, size=(96, 64)).images):
+        Image.fromarray(image).save(images / f"frame_{i}.png")
+    whole, stream = tmp_path / "whole", tmp_path / "stream"
+    argv = [
+        "predict",
+        str(images),
+        "--model",
+        str(folder),
+        "--quiet",
+        "--resolution",
+        "96",
+        "--keyframes",
+        "4",
+    ]
+    assert main([*argv, "-o", str(whole)]) == 0
+    assert main([*argv, "-o", str(stream), "--stream"]) == 0
+    pred = Prediction.load(whole)
+    meta = json.loads((stream / "meta.json").read_text())
+    assert meta["keyframes"] == [0, 1, 3, 5]  # the official linspace (floor) keyframes
+    assert pred.segments, "the fixture must give segments for this test to mean anything"
+    for i, name in enumerate(pred.frame_names):
+        frame = np.load(stream / "frames" / f"{name}.npz")
+        np.testing.assert_array_equal(frame["instance"], pred.instance[i])
+        np.testing.assert_array_equal(frame["semantic"], pred.semantic[i])
+        np.testing.assert_array_equal(frame["points"], pred.points[i])
+        np.testing.assert_array_equal(frame["confidence"], pred.confidence[i])
+    streamed = {e["id"]: (e["class_id"], e["query_indices"]) for e in meta["instances"] if e["frames"]}
+    assert streamed == {s.id: (s.class_id, s.query_indices) for s in pred.segments if s.point_count}
+    segments = json.loads((stream / "segments.json").read_text())["segments"]
+    assert {s["id"]: s["point_count"] for s in segments} == {
+        s.id: s.point_count for s in pred.segments if s.point_count
+    }

@@ -103,21 +103,6 @@ def test_predictions_npz_is_read_by_the_evaluation_code(tmp_path):
     assert scene_pred.mask_probs.shape == pred.query_mask_logits.shape
 
 
-def test_deprecated_save_warns_and_writes_the_same_outputs(tmp_path):
-    pred = make_prediction()
-    with pytest.warns(DeprecationWarning, match="write_outputs"):
-        pred.save(tmp_path / "old")
-    write_outputs(pred, tmp_path / "new")
-    old = (tmp_path / "old" / "predictions.npz").read_bytes()
-    assert old == (tmp_path / "new" / "predictions.npz").read_bytes()
-
-
-def test_old_import_path_is_the_same_record():
-    from pano3d.inference import prediction as old_path
-
-    assert old_path.Prediction is Prediction and old_path.Segment is pano3d_prediction.Segment
-
-
 def test_min_confidence_has_one_fallback_rule():
     assert pano3d_prediction.resolve_min_confidence(2.0, 1.0) == 2.0
     assert pano3d_prediction.resolve_min_confidence(None, 1.0) == 1.0

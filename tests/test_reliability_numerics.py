@@ -132,7 +132,7 @@ def _degenerate_cases():
 @pytest.mark.parametrize("name", sorted(_degenerate_cases()))
 def test_camera_recovery_survives_degenerate_pointmaps(name):
     from pano3d.geometry.cameras import camera_poses_from_pointmaps, rigid_registration
-    from pano3d.inference.predictor import cameras_from_geometry
+    from pano3d.inference.chunks import cameras_from_geometry
 
     local, world, conf = _degenerate_cases()[name]
     frames = (local[None].repeat(2, 1, 1, 1), world[None].repeat(2, 1, 1, 1), conf[None].repeat(2, 1, 1))

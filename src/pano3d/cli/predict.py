@@ -92,6 +92,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="online backbone: decode, predict and write frame by frame in flat memory (1000+ frames)",
     )
     parser.add_argument(
+        "--frame-points",
+        type=int,
+        help="--stream: write at most this many points of each frame to points.ply (default: all kept "
+        "points; the frame files keep every pixel)",
+    )
+    parser.add_argument(
         "--overwrite",
         action="store_true",
         help="replace an earlier output even if it holds files pano3d did not write (query/, notes)",
@@ -168,8 +174,7 @@ def check_some_points_kept(prediction) -> None:
     """UserError (exit 2, nothing written) when the confidence threshold removes every point."""
     import numpy as np
 
-    kept = prediction.confidence >= prediction.min_confidence
-    if not kept.any():
+    if not prediction.kept().any():
         finite = prediction.confidence[np.isfinite(prediction.confidence)]
         top = float(finite.max()) if finite.size else float("nan")
         raise UserError(
@@ -185,7 +190,7 @@ def _console_note(note: str) -> bool:
 
 def print_summary(prediction, out: Path, seconds: float) -> None:
     things = sum(1 for s in prediction.segments if s.is_thing)
-    kept = int((prediction.confidence >= prediction.min_confidence).sum())
+    kept = int(prediction.kept().sum())
     rows = [
         ("frames", f"{prediction.num_frames} at {prediction.images.shape[2]}x{prediction.images.shape[1]}"),
         ("points", f"{kept:,} (confidence >= {prediction.min_confidence:g})"),
@@ -255,58 +260,35 @@ def _stream_source(args: argparse.Namespace):
 def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
     from tqdm import tqdm
 
-    from pano3d.backbones.online.keyframes import linspace_keyframes
-    from pano3d.export.stream_outputs import write_stream_outputs
-    from pano3d.inference.loading import is_panst3r
-    from pano3d.inference.stream_sources import VideoFrames
-    from pano3d.inference.streaming import StreamingOptions, stream_predict
-    from pano3d.prediction import resolve_min_confidence
+    from pano3d.inference.options import StreamOptions
+    from pano3d.inference.streaming import predict_stream_to_folder
 
     frames = _stream_source(args)
     model = load_model(args.model, args.device)
     options = geometry_only_options(model, options, args.model)
-    if is_panst3r(model):
-        from pano3d.inference.panst3r_adapter import PanSt3RAdapter
-
-        if options.classes:
-            raise UserError(
-                "--classes with --stream is not supported for PanSt3R folders; re-convert with --classes"
-            )
-        model = PanSt3RAdapter(model)
-    if model.config.backbone != "online":
-        raise UserError("--stream needs a model with the online backbone (this one is all-to-all)")
     total = len(frames)  # a video is decoded once to count its frames
     if total == 0:
         raise UserError("no frames to predict on")
     bar = tqdm(total=total, desc="stream", unit="frame", disable=args.quiet, file=sys.stderr)
-    streaming = StreamingOptions.from_predict_options(
-        options, on_chunk=lambda done, rss: (bar.update(done - bar.n), bar.set_postfix(rss=f"{rss:.0f}MiB"))
+    stream = StreamOptions(
+        predict=options,
+        frame_point_budget=args.frame_points,
+        on_chunk=lambda done, rss: (bar.update(done - bar.n), bar.set_postfix(rss=f"{rss:.0f}MiB")),
     )
-    keyframes = None
-    if isinstance(frames, VideoFrames):
-        keyframes = frames.frames_at(linspace_keyframes(total, streaming.keyframes))
-    summary = stream_predict(model, frames, args.output, streaming, keyframe_frames=keyframes)
+    summary = predict_stream_to_folder(model, frames, args.output, stream)
     bar.close()
-    head = model.config.head
-    sample = write_stream_outputs(
-        summary.out_dir,
-        min_confidence=resolve_min_confidence(
-            streaming.postprocess.min_confidence, model.config.min_confidence
-        ),
-        text_encoder=head.text_encoder or "",
-        text_template=getattr(head, "text_template", "{}") or "{}",
-    )
+    meta = summary.meta
     rows = [
-        ("frames", f"{summary.num_frames} at {summary.size[1]}x{summary.size[0]} (streamed)"),
-        ("points", f"{summary.num_points:,}"),
-        ("segments", f"{len(sample.segments)}"),
-        ("speed", f"{summary.num_frames / summary.seconds:.2f} frames/s"),
-        ("memory", f"peak RSS {summary.peak_rss_mb:.0f} MiB"),
+        ("frames", f"{meta.num_frames} at {meta.size[1]}x{meta.size[0]} (streamed)"),
+        ("points", f"{meta.num_points:,} (confidence >= {meta.min_confidence:g})"),
+        ("segments", f"{len(summary.sample.segments)}"),
+        ("speed", f"{meta.frames_per_second:.2f} frames/s end to end (decoding to files written)"),
+        ("memory", f"peak RSS {meta.peak_rss_mb:.0f} MiB (whole run, exports included)"),
         ("time", f"{time.perf_counter() - start:.1f} s"),
         ("output", str(summary.out_dir)),
     ]
-    rows += [("note", note) for note in getattr(frames, "notes", [])]
+    rows += [("note", note) for note in meta.notes if _console_note(note) or "decoding stopped" in note]
+    width = max(len(k) for k, _ in rows)
     for key, value in rows:
-        sys.stdout.write(f"{key:<9} {value}\n")
+        sys.stdout.write(f"{key:<{width}}  {value}\n")
     return 0
-

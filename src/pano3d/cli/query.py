@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
             f"{prediction.query_embeddings.shape[1]}-d; use the encoder the model was trained with"
         )
     relevance = write_query_outputs(prediction, args.output, texts, embeddings)
-    valid = prediction.confidence >= prediction.min_confidence
+    valid = prediction.kept()
     for text, maps in zip(texts, relevance):
         per_frame = maps.reshape(len(maps), -1).mean(axis=1)
         order = np.argsort(-per_frame)[: args.top]

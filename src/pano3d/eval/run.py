@@ -32,7 +32,7 @@ from pano3d.eval.oracle import ORACLES, apply_oracle
 from pano3d.eval.report import PROTOCOLS, build_report
 from pano3d.eval.scene import FrameSelection, select_frames
 from pano3d.inference.inputs import collect_inputs
-from pano3d.inference.loading import is_panst3r, load_model, predict_frames
+from pano3d.inference.loading import load_model, predict_frames
 from pano3d.inference.predictor import PredictOptions, Predictor
 from pano3d.model.fingerprint import model_folder_hash
 from pano3d.utils.machine import machine_info
@@ -71,7 +71,7 @@ class ModelPredictions:
     def __call__(self, scene_dir: Path) -> dict[str, np.ndarray]:
         if isinstance(self._model, (str, Path)):
             self._model = load_model(self._model, self._options.device)
-        if self._predictor is None and not is_panst3r(self._model):
+        if self._predictor is None:
             self._predictor = Predictor(self._model, self._options)
         if not (Path(scene_dir) / "color").is_dir():
             raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")

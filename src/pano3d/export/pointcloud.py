@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pano3d.prediction import Prediction
+from pano3d.prediction import Prediction, kept_points
 
 
 @dataclass
@@ -39,8 +39,7 @@ class PointCloud:
 def valid_points(prediction: Prediction, min_confidence: float) -> np.ndarray:
     """(N, H, W) bool: finite points with confidence >= min_confidence (confidence 0 marks a point
     dropped at prediction time, non-finite or far from the scene: never exported)."""
-    finite = np.isfinite(prediction.points).all(axis=-1) & np.isfinite(prediction.confidence)
-    return finite & (prediction.confidence >= min_confidence) & (prediction.confidence > 0)
+    return kept_points(prediction.points, prediction.confidence, min_confidence)
 
 
 def panoptic_semantic(prediction: Prediction) -> np.ndarray:

@@ -14,11 +14,17 @@ BOX_PERCENTILES = (1.0, 99.0)  # per-axis percentiles of a segment's box
 MAX_SAMPLE = 200_000  # distances are estimated on at most this many points (seeded subsample)
 
 
+def scene_sample_index(count: int) -> np.ndarray | None:
+    """Which of `count` points estimate the scene sphere: None = all of them, else MAX_SAMPLE
+    indices (seeded), so a stream can gather the same sample frame by frame."""
+    if count <= MAX_SAMPLE:
+        return None
+    return np.random.default_rng(0).choice(count, MAX_SAMPLE, replace=False)
+
+
 def _sample(xyz: np.ndarray) -> np.ndarray:
-    if len(xyz) <= MAX_SAMPLE:
-        return xyz
-    index = np.random.default_rng(0).choice(len(xyz), MAX_SAMPLE, replace=False)
-    return xyz[index]
+    index = scene_sample_index(len(xyz))
+    return xyz if index is None else xyz[index]
 
 
 def scene_sphere(xyz: np.ndarray) -> tuple[np.ndarray, float]:

@@ -12,7 +12,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from pano3d.backbones.io import read_backbone_config
-from pano3d.inference.panst3r import predict_panst3r
 from pano3d.inference.predictor import Predictor
 from pano3d.model import Pano3D
 from pano3d.model.io import resolve_model_path
@@ -28,13 +27,16 @@ def load_model(name: str | Path, device: str = "cpu") -> Pano3D | PanSt3R:
     return Pano3D.from_pretrained(path, device=device)
 
 
-def is_panst3r(model) -> bool:
-    return isinstance(model, PanSt3R)
-
-
 def predict_frames(model: Pano3D | PanSt3R, frames, options, predictor: Predictor | None = None):
-    """frames (`InputFrames` or a list of (H, W, 3) uint8) -> `Prediction`: PanSt3R's inference for a
-    `PanSt3R`, else `predictor` (a `Predictor` of `model`, reused across calls) or a new one."""
-    if is_panst3r(model):
-        return predict_panst3r(model, frames, options)
+    """frames (`InputFrames` or a list of (H, W, 3) uint8) -> `Prediction` with `predictor` (a
+    `Predictor` of `model`, reused across calls) or a new one; any model kind."""
     return (predictor or Predictor(model, options)).predict(frames)
+
+
+def predict_panst3r(model: PanSt3R, frames, options, method: str | None = None, seed: int = 0):
+    """A converted PanSt3R's `Prediction` with its folder's post-processing or `method`
+    ("standard_v1" | "standard_v2" | "qubo", the annealing seeded by `seed`)."""
+    predictor = Predictor(model, options)
+    predictor.runner.method = method or predictor.runner.method
+    predictor.runner.seed = seed
+    return predictor.predict(frames)

@@ -1,11 +1,18 @@
-"""`pano3d predict` on a converted PanSt3R folder: frames -> PanSt3R -> its post-processing -> `Prediction`.
+"""Converted PanSt3R folders (`pano3d convert panst3r`): their runner and their post-processing.
 
 1. Frames are cropped / resized to the 512 family (`--resolution` overrides) and mapped to [-1, 1].
-2. `PanSt3R.predict`: linspace keyframes (`--keyframes`), memory, render, mask transformer.
-3. Mask logits in the native layout of every view (the official v1 code resizes the transposed
+2. `PanSt3RRunner` (the `inference.runner` interface): the official multi-view order of
+   `panst3r.inference` (linspace keyframes `--keyframes`, memory, keyframes rendered and through
+   the joint mask transformer, every other frame through the prediction heads with the keyframe
+   queries). A keyframe's result is the one of the keyframe pass, in a stream too.
+3. Every chunk through the shared chunk post-processor (`inference.chunks`) and clean-up
+   (`inference.cleanup`), like every model kind.
+4. Mask logits in the native layout of every view (the official v1 code resizes the transposed
    logits of portrait views without transposing them back; corrected here), then the official
-   post-processing of the folder (`postprocess`, standard_v1 / standard_v2 / qubo, seeded).
-4. A `Prediction` with every pano3d output: points and confidence (NORM_EXP head), cameras from
+   post-processing of the folder (`postprocess`, standard_v1 / standard_v2 / qubo, seeded); a
+   stream runs standard_v1 / v2 pass by pass over its frame files (`inference.panst3r_stream`),
+   with the same result.
+5. A `Prediction` with every pano3d output: points and confidence (NORM_EXP head), cameras from
    the pointmaps, depth, per-pixel semantic (the segment's class) and instance ids (shared by all
    frames), segments with their 3D extents, and the query data for `pano3d query`: query
    embeddings = L2-normalised `lang_embed` outputs, logit scale = exp(cls_logit_scale), class
@@ -14,22 +21,28 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import contextlib
+from collections.abc import Iterator
 
 import numpy as np
 import torch
 
+from pano3d.backbones.online.offline import encode_views, official_keyframes
 from pano3d.backbones.online.pointmap_head import postprocess_raw
 from pano3d.classes import load_class_set
 from pano3d.errors import UserError
-from pano3d.inference.inputs import InputFrames
-from pano3d.inference.predictor import cameras_from_geometry, resolve_run_precision
-from pano3d.inference.resize import online_target_size, prepare_frames
-from pano3d.panst3r.inference import PanSt3ROutput
+from pano3d.inference.cleanup import clean_sequence
+from pano3d.inference.options import PredictOptions
+from pano3d.inference.panst3r_stream import PanSt3RStreamSegmenter
+from pano3d.inference.postprocess import ModelOutputs, PostprocessConfig
+from pano3d.inference.resize import online_target_size
+from pano3d.inference.runner import KeyState, RawChunk, Runner
+from pano3d.panst3r.inference import build_memory, render_view, stack_order
 from pano3d.panst3r.model import PanSt3R
 from pano3d.panst3r.postprocess import PanopticResult, panoptic_postprocess
-from pano3d.prediction import Prediction, Segment, resolve_min_confidence
+from pano3d.prediction import Prediction, Segment, kept_points
 from pano3d.prediction.segments import segment_geometry
+from pano3d.runtime.precision import Precision
 from pano3d.text.cache import embed_texts
 from pano3d.text.panst3r_tower import TEMPLATES
 
@@ -66,133 +79,198 @@ def swap_classes(model: PanSt3R, spec: str) -> tuple[list[str], torch.Tensor]:
     return names, torch.from_numpy(embed_texts(names, encoder, template))
 
 
-def query_data(model: PanSt3R, queries: torch.Tensor, logits: torch.Tensor) -> dict:
-    """queries (K, D), logits (K, C) -> the Prediction query fields (see the module doc)."""
-    head = model.panoptic_decoder.mask_transformer
-    lang = head.lang_embed(head.decoder_norm(queries)).cpu()
-    lang = lang / (lang.norm(dim=-1, keepdim=True) + 1e-7)
-    return {
-        "query_embeddings": lang.float().numpy(),
-        "logit_scale": float(head.cls_logit_scale.exp()),
-        "query_class_logits": torch.cat((logits, torch.zeros(len(logits), 1)), dim=1).float().numpy(),
-        "query_scores": logits.sigmoid().max(-1).values.float().numpy(),
-    }
+class PanSt3RRunner(Runner):
+    """A converted PanSt3R (`pano3d convert panst3r`), in the official multi-view order (module doc).
+    Frames in [-1, 1]; `auto` precision is float32 (its parity is measured in float32)."""
 
+    kind = "panst3r"
+    mask_dtype = torch.float32  # its official post-processing reads float32 logits
 
-@dataclass
-class PanSt3RRun:
-    """output: `PanSt3ROutput` on the CPU; queries (Q, D) on the model's device; masks[v]
-    (Q, H_v/2, W_v/2) native-layout mask logits; panoptic: the post-processing result; geometry:
-    `postprocess_raw` of the pointmaps ("points", "local_points", "conf", (N, H, W, ...))."""
+    def __init__(self, model: PanSt3R, options: PredictOptions) -> None:
+        super().__init__(model, options)
+        self.device = model.class_embeddings.device
+        self.class_names, self.embeddings = list(model.config.class_names), model.class_embeddings
+        if options.classes:
+            self.class_names, self.embeddings = swap_classes(model, options.classes)
+        if not self.class_names:
+            raise UserError(
+                "this PanSt3R folder holds no class embeddings; re-convert it with --text-encoder, "
+                "or pass --classes (needs the text encoder folder)"
+            )
+        self.embeddings = self.embeddings.to(self.device)
+        self.is_thing = np.ones(len(self.class_names), bool)
+        self.text_encoder = text_encoder_spec(model)
+        self.text_template = TEMPLATES[model.config.decoder.text_encoder][0]
+        self.method = model.config.postprocess  # "standard_v1" | "standard_v2" | "qubo"
+        self.seed = 0  # QUBO's annealing
 
-    output: PanSt3ROutput
-    queries: torch.Tensor
-    masks: list[torch.Tensor]
-    panoptic: PanopticResult
-    geometry: dict
+    @property
+    def patch_size(self) -> int:
+        return self.model.config.backbone.patch_size
 
+    def requested_precision(self) -> str:
+        return "fp32" if self.options.precision == "auto" else self.options.precision
 
-@torch.no_grad()
-def run_panst3r(
-    model: PanSt3R,
-    images: list[torch.Tensor],
-    keyframes: int,
-    embeddings: torch.Tensor,
-    method: str,
-    seed: int = 0,
-) -> PanSt3RRun:
-    """images[i] (3, H, W) in [-1, 1], all one size -> model, post-processing `method`, pointmaps."""
-    out = model.predict(images, keyframes, class_embeddings=embeddings)
-    queries = out.out_queries
-    out.raw, out.pred_masks = [r.cpu() for r in out.raw], [m.cpu() for m in out.pred_masks]
-    out.pred_logits, out.out_queries = out.pred_logits.cpu(), out.out_queries.cpu()
-    masks = out.native_masks()
-    sizes = [tuple(im.shape[-2:]) for im in images]
-    result = panoptic_postprocess(method, out.pred_logits, masks, sizes, seed=seed)
-    geometry = postprocess_raw(torch.stack(out.raw), model.config.backbone.pointmap_activation)
-    return PanSt3RRun(out, queries, masks, result, geometry)
+    @contextlib.contextmanager
+    def running(self, size: tuple[int, int], batch: int) -> Iterator[Precision]:
+        with super().running(size, min(batch, 8)) as precision, precision.autocast():
+            yield precision
 
+    def target_size(self, height: int, width: int) -> tuple[int, int]:
+        resolution = self.options.resolution or DEFAULT_RESOLUTION
+        return target_size(height, width, resolution, self.patch_size, self.options.crop)
 
-@torch.no_grad()
-def predict_panst3r(model: PanSt3R, frames, options, method: str | None = None, seed: int = 0):
-    """frames: `InputFrames` (or a list of (H, W, 3) uint8) -> `Prediction`. options: `PredictOptions`."""
-    if isinstance(frames, InputFrames):
-        images, names, notes = frames.images, list(frames.names), list(frames.notes)
-    else:
-        images, notes = list(frames), []
-        names = [f"{i:06d}" for i in range(len(images))]
-    if not images:
-        raise UserError("no frames to predict on")
-    model = model.eval()
-    class_names, embeddings = list(model.config.class_names), model.class_embeddings
-    if options.classes:
-        class_names, embeddings = swap_classes(model, options.classes)
-    if not class_names:
-        raise UserError(
-            "this PanSt3R folder holds no class embeddings; re-convert it with --text-encoder, "
-            "or pass --classes (needs the text encoder folder)"
+    def keyframes(self, num_frames: int) -> list[int]:
+        return official_keyframes(num_frames, self.options.keyframes)
+
+    def keyframe_note(self, num_keyframes: int, num_frames: int) -> str:
+        return f"PanSt3R: {num_keyframes} keyframes (linspace) of {num_frames} frames, {self.method}"
+
+    def _views(self, images: np.ndarray) -> list[torch.Tensor]:
+        tensor = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float()
+        return list(tensor.div(255.0).mul(2.0).sub(1.0).to(self.device))
+
+    def _geometry(self, raws: list[torch.Tensor]) -> dict:
+        return postprocess_raw(torch.stack(raws), self.model.config.backbone.pointmap_activation)
+
+    def update(self, images: np.ndarray, keyframes: list[int] | None) -> KeyState:
+        """Official steps 1-4 (`panst3r.inference`) on the keyframes, in their order; their
+        results are kept for `render` (unless their frame numbers are unknown: None)."""
+        model, views = self.model, self._views(images)
+        encoded = encode_views(model.backbone, views, normalized=True, max_batch=1)
+        sizes = [tuple(v.shape[-2:]) for v in views]
+        order = list(range(len(views)))
+        memory = build_memory(model, encoded, sizes, order)
+        stacked = stack_order(sizes, order)
+        rendered = {v: render_view(model, memory, views[v], encoded[v]) for v in stacked}
+        feats = [rendered[v][1] for v in stacked]
+        out = model.panoptic_decoder.mask_transformer(
+            [f[0] for f in feats], [f[1] for f in feats], [f[2] for f in feats], self.embeddings
         )
-    resolution = options.resolution or DEFAULT_RESOLUTION
-    crop = bool(getattr(options, "crop", False))
-    size = target_size(*images[0].shape[:2], resolution, model.config.backbone.patch_size, crop)
-    resized, _, resize_notes = prepare_frames(images, size, crop)
-    notes += resize_notes
-    tensor = torch.from_numpy(resized).permute(0, 3, 1, 2).float().div(255.0).mul(2.0).sub(1.0)
-    keyframes = min(options.keyframes, len(resized))
-    device = model.class_embeddings.device
-    method = method or model.config.postprocess
-    # PanSt3R's parity is measured in float32: `auto` picks the fastest float32 linear kernel here
-    requested = "fp32" if options.precision == "auto" else options.precision
-    grid = (size[0] // model.config.backbone.patch_size, size[1] // model.config.backbone.patch_size)
-    precision = resolve_run_precision(model, requested, device, grid, min(len(resized), 8))
-    notes += precision.notes
-    with precision.applied(model), precision.autocast():
-        run = run_panst3r(model, list(tensor.to(device)), keyframes, embeddings.to(device), method, seed)
-    out, result, geometry = run.output, run.panoptic, run.geometry
-    notes.append(f"PanSt3R: {len(out.keyframes)} keyframes (linspace) of {len(resized)} frames, {method}")
-    masks = run.masks
-    intrinsics, poses = cameras_from_geometry(geometry["local_points"], geometry["points"], geometry["conf"])
-    instance = torch.stack(result.pan).to(torch.int32).numpy()
-    semantic = np.full(instance.shape, -1, np.int32)
-    scores = out.pred_logits.sigmoid().max(-1).values
+        cached = {}
+        for k, v in enumerate(stacked if keyframes is not None else []):
+            mask = out["pred_masks"][k][0]
+            cached[keyframes[v]] = (
+                rendered[v][0].cpu(),
+                (mask.transpose(-1, -2) if feats[k][3] else mask).cpu(),
+            )
+        queries = out["out_queries"]
+        logits = out["pred_logits"][0].cpu()
+        arrays = self._query_arrays(queries[:, 0], logits)
+        with_no_object = torch.cat((logits, torch.zeros(len(logits), 1)), dim=1).float()
+        return KeyState(keyframes, with_no_object, arrays, inner=(memory, queries), cached=cached)
+
+    def _query_arrays(self, queries: torch.Tensor, logits: torch.Tensor) -> dict:
+        """queries (K, D), sigmoid logits (K, C): embeddings = L2-normalised `lang_embed`, scale =
+        exp(cls_logit_scale), class logits with a zero no-object column, scores = max sigmoid."""
+        head = self.model.panoptic_decoder.mask_transformer
+        lang = head.lang_embed(head.decoder_norm(queries)).cpu()
+        lang = lang / (lang.norm(dim=-1, keepdim=True) + 1e-7)
+        return {
+            "query_embeddings": lang.float().numpy(),
+            "logit_scale": float(head.cls_logit_scale.exp()),
+            "query_class_logits": torch.cat((logits, torch.zeros(len(logits), 1)), dim=1).float().numpy(),
+            "query_scores": logits.sigmoid().max(-1).values.float().numpy(),
+        }
+
+    def render(self, images: np.ndarray, frames: list[int], state: KeyState) -> RawChunk:
+        """Keyframes: their keyframe-pass result; other frames: rendered without memory update,
+        masks from the prediction heads with the keyframe queries (official step 5)."""
+        model = self.model
+        memory, queries = state.inner
+        heads = model.panoptic_decoder.mask_transformer.heads
+        todo = [i for i, frame in enumerate(frames) if frame not in state.cached]
+        views = self._views(images[todo]) if todo else []
+        encoded = encode_views(model.backbone, views, normalized=True, max_batch=1) if todo else []
+        fresh = {}
+        for i, view, enc in zip(todo, views, encoded):
+            raw, (_, _, mask_features, transposed) = render_view(model, memory, view, enc, with_memory=False)
+            mask = heads(queries, [mask_features], self.embeddings)[1][0][0]
+            fresh[i] = (raw.cpu(), (mask.transpose(-1, -2) if transposed else mask).cpu())
+        parts = [fresh[i] if i in fresh else state.cached[frame] for i, frame in enumerate(frames)]
+        geometry = self._geometry([raw for raw, _ in parts])
+        masks = torch.stack([mask.float() for _, mask in parts], dim=1)
+        return RawChunk(
+            geometry["points"], geometry["local_points"], geometry["conf"], masks, reconcile=False
+        )
+
+    def stream_segmenter(self, state: KeyState, size: tuple[int, int], config: PostprocessConfig):
+        """The official standard post-processing, pass by pass over the stream."""
+        scores = state.query_arrays["query_scores"]
+        return PanSt3RStreamSegmenter(state.class_logits[:, :-1], self.method, scores, self.class_names)
+
+    def sequence_prediction(
+        self, outputs: ModelOutputs, state: KeyState, images: np.ndarray, names: list[str],
+        notes: list[str], config: PostprocessConfig,
+    ) -> Prediction:  # fmt: skip
+        """The whole sequence's `Prediction`: the official post-processing of the folder."""
+        masks = list(outputs.mask_logits.float().unbind(1))  # [v] (Q, h, w) native layout
+        logits = state.class_logits[:, :-1]
+        size = tuple(images.shape[1:3])
+        result = panoptic_postprocess(self.method, logits, masks, [size] * len(masks), seed=self.seed)
+        instance = torch.stack(result.pan).to(torch.int32).numpy()
+        segments = official_segments(
+            result, self.method, state.query_arrays["query_scores"], self.class_names
+        )
+        return panst3r_prediction(self, outputs, state, images, names, notes, config, instance, segments)
+
+
+def official_segments(
+    result: PanopticResult, method: str, scores: np.ndarray, class_names: list[str]
+) -> list[Segment]:
+    """The official segments as `Segment`s (pixel counts filled by `panst3r_prediction`)."""
     segments = []
     for seg in result.segments:
         query = int(seg["query_id"])
         if method == "qubo":  # official query_id = index among the selected queries
             query = result.selected[query]
-        semantic[instance == seg["id"]] = seg["category_id"]
         segments.append(
             Segment(
                 id=int(seg["id"]), class_id=int(seg["category_id"]),
                 class_name=class_names[seg["category_id"]], is_thing=True,
                 score=float(scores[query]), query_indices=[query],
-                pixel_count=int((instance == seg["id"]).sum()),
             )
         )  # fmt: skip
-    points = geometry["points"].numpy()
-    confidence = geometry["conf"].numpy()
-    threshold = resolve_min_confidence(options.postprocess.min_confidence)
-    config = replace(options.postprocess, min_confidence=threshold)
-    valid = confidence >= config.min_confidence
-    segments = segment_geometry(segments, instance[valid], points[valid])
-    mask_logits = torch.stack(masks, dim=1).to(torch.float16).numpy()
+    return segments
+
+
+def segment_semantic(instance: np.ndarray, segments: list[Segment]) -> np.ndarray:
+    """(..., H, W) instance ids -> semantic: each segment's class, -1 elsewhere (PanSt3R has no
+    separate semantic inference)."""
+    lookup = np.full(max([s.id for s in segments], default=0) + 1, -1, np.int32)
+    for segment in segments:
+        lookup[segment.id] = segment.class_id
+    return lookup[instance]
+
+
+def panst3r_prediction(
+    runner: PanSt3RRunner, outputs: ModelOutputs, state: KeyState, images: np.ndarray, names: list[str],
+    notes: list[str], config: PostprocessConfig, instance: np.ndarray, segments: list[Segment],
+) -> Prediction:  # fmt: skip
+    notes = list(notes)
+    clean = clean_sequence(outputs.points.numpy(), outputs.conf.numpy(), outputs.depth.numpy(), notes)
+    counts = np.bincount(instance.ravel(), minlength=max([s.id for s in segments], default=0) + 1)
+    for segment in segments:
+        segment.pixel_count = int(counts[segment.id])
+    valid = kept_points(clean.points, clean.confidence, config.min_confidence)
+    segments = segment_geometry(segments, instance[valid], clean.points[valid])
     return Prediction(
-        images=np.ascontiguousarray(resized, np.uint8),
-        points=points,
-        confidence=confidence,
-        camera_poses=poses.float().numpy(),
-        intrinsics=intrinsics.float().numpy(),
-        semantic=semantic,
+        images=np.ascontiguousarray(images, np.uint8),
+        points=clean.points,
+        confidence=clean.confidence,
+        camera_poses=outputs.camera_poses.numpy(),
+        intrinsics=outputs.intrinsics.numpy(),
+        semantic=segment_semantic(instance, segments),
         instance=instance,
         segments=segments,
-        class_names=class_names,
-        is_thing=np.ones(len(class_names), bool),
-        frame_names=names,
-        query_mask_logits=mask_logits,
+        class_names=list(runner.class_names),
+        is_thing=np.ones(len(runner.class_names), bool),
+        frame_names=list(names),
+        query_mask_logits=outputs.mask_logits.to(torch.float16).numpy(),
         notes=notes,
         min_confidence=config.min_confidence,
-        text_encoder=text_encoder_spec(model),
-        text_template=TEMPLATES[model.config.decoder.text_encoder][0],
-        depth=geometry["local_points"][..., 2].numpy(),
-        **query_data(model, run.queries, out.pred_logits),
+        text_encoder=runner.text_encoder,
+        text_template=runner.text_template,
+        depth=clean.depth,
+        **state.query_arrays,
     )

@@ -33,8 +33,8 @@ import numpy as np
 import torch
 
 from pano3d.errors import NonFiniteError, UserError
-from pano3d.geometry.outliers import FAR_FACTOR, far_point_mask
-from pano3d.prediction import DEFAULT_MIN_CONFIDENCE, Prediction, Segment, resolve_min_confidence
+from pano3d.inference.cleanup import clean_sequence
+from pano3d.prediction import DEFAULT_MIN_CONFIDENCE, Prediction, Segment, kept_points, resolve_min_confidence
 from pano3d.prediction.masks import iter_mask_probability_tiles, resize_logits_rows
 from pano3d.prediction.segments import segment_geometry
 
@@ -272,34 +272,16 @@ def build_prediction(
                 f"its {name}; the checkpoint is corrupt or its training diverged: use another model"
             )
     result = segment_queries(class_logits, mask_logits, (height, width), class_names, is_thing, config)
-    points = _numpy(outputs.points, np.float32)
-    confidence = _numpy(outputs.conf, np.float32)
-    depth = None if outputs.depth is None else _numpy(outputs.depth, np.float32)
-    bad = ~(np.isfinite(points).all(axis=-1) & np.isfinite(confidence))
-    if depth is not None:
-        bad |= ~np.isfinite(depth)
-    far = far_point_mask(points, ~bad) & ~bad
-    if bad.all():
-        raise NonFiniteError(
-            "the model produced no finite 3D point (all NaN/inf); the checkpoint is corrupt or its "
-            "training diverged: use another model"
-        )
-    if bad.any():  # never exported: confidence 0 is below every threshold; coordinates zeroed
-        points, confidence = points.copy(), confidence.copy()
-        points[bad], confidence[bad] = 0.0, 0.0
-        if depth is not None:
-            depth = depth.copy()
-            depth[bad] = 0.0
-        notes.append(f"{int(bad.sum())} pixel(s) had a non-finite 3D point or confidence and were dropped")
-    if far.any():  # kept in the arrays, never exported: confidence 0
-        confidence = confidence.copy()
-        confidence[far] = 0.0
-        notes.append(
-            f"{int(far.sum())} point(s) farther than {FAR_FACTOR:g} scene radii from the median point "
-            "were dropped"
-        )
-    config = replace(config, min_confidence=resolve_min_confidence(config.min_confidence))
-    valid = confidence >= config.min_confidence
+    clean = clean_sequence(
+        _numpy(outputs.points, np.float32),
+        _numpy(outputs.conf, np.float32),
+        None if outputs.depth is None else _numpy(outputs.depth, np.float32),
+        notes,
+    )
+    points, confidence, depth = clean.points, clean.confidence, clean.depth
+    if config.min_confidence is None:  # called directly, not through `Predictor` (which resolved it)
+        config = replace(config, min_confidence=resolve_min_confidence(None))
+    valid = kept_points(points, confidence, config.min_confidence)
     segments = segment_geometry(result.segments, result.instance[valid], points[valid])
     has_queries = outputs.query_embeddings is not None and outputs.logit_scale is not None
     return Prediction(

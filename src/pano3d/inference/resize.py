@@ -89,22 +89,24 @@ def all_to_all_target_size(
     return h, w
 
 
+def crop_box(h: int, w: int, size: tuple[int, int]) -> tuple[int, int, int, int]:
+    """The centre crop (left, top, right, bottom) of an h x w frame to the aspect ratio of `size`."""
+    target_aspect = size[1] / size[0]
+    if w / h > target_aspect:
+        new_w = max(1, int(round(h * target_aspect)))
+        left = (w - new_w) // 2
+        return (left, 0, left + new_w, h)
+    new_h = max(1, int(round(w / target_aspect)))
+    top = (h - new_h) // 2
+    return (0, top, w, top + new_h)
+
+
 def crop_resize(image: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int, int, int]]:
     """Centre-crop (H, W, 3) uint8 to the aspect ratio of `size` = (h, w), then resize (Lanczos).
 
     Returns the resized image and the crop box (left, top, right, bottom) in input pixels.
     """
-    target_h, target_w = size
-    h, w = image.shape[:2]
-    target_aspect = target_w / target_h
-    if w / h > target_aspect:
-        new_w = max(1, int(round(h * target_aspect)))
-        left = (w - new_w) // 2
-        box = (left, 0, left + new_w, h)
-    else:
-        new_h = max(1, int(round(w / target_aspect)))
-        top = (h - new_h) // 2
-        box = (0, top, w, top + new_h)
+    box = crop_box(*image.shape[:2], size)
     return _resize(image, box, size), box
 
 
@@ -132,27 +134,35 @@ def prepare_frames(
     images: list[np.ndarray], size: tuple[int, int], crop: bool = False
 ) -> tuple[np.ndarray, list[tuple[int, int, int, int]], list[str]]:
     """Resize every frame to `size` (see `fit_frame`). Returns (N, H, W, 3) uint8, the boxes of input
-    pixels used, and notes saying what was done (shown on the console)."""
-    out, boxes, notes = [], [], []
-    first_aspect = images[0].shape[1] / images[0].shape[0]
-    for i, image in enumerate(images):
+    pixels used, and notes saying what was done (`resize_notes`, shown on the console)."""
+    out, boxes = [], []
+    for image in images:
         resized, box = fit_frame(image, size, crop)
         out.append(resized)
         boxes.append(box)
-        h, w = image.shape[:2]
+    return np.stack(out), boxes, resize_notes([img.shape[:2] for img in images], size, crop)
+
+
+def resize_notes(shapes: list[tuple[int, int]], size: tuple[int, int], crop: bool = False) -> list[str]:
+    """What `fit_frame` did to frames of these (H, W) shapes, as notes (one line for all, then one
+    per cropped or stretched frame); shared by predict and --stream."""
+    notes = []
+    first_aspect = shapes[0][1] / shapes[0][0]
+    for i, (h, w) in enumerate(shapes):
+        box = crop_box(h, w, size) if crop else (0, 0, w, h)
         if box != (0, 0, w, h):
             notes.append(f"frame {i}: centre-cropped {w}x{h} to {box[2] - box[0]}x{box[3] - box[1]} (--crop)")
-        elif abs(math.log((w / h) / first_aspect)) > 0.05:
+        elif not crop and abs(math.log((w / h) / first_aspect)) > 0.05:
             notes.append(
                 f"frame {i}: {w}x{h} stretched to {size[1]}x{size[0]} (aspect ratio {w / h:.2f} -> "
                 f"{size[1] / size[0]:.2f}: frames of different shapes share the first one's size)"
             )
-    sizes = {img.shape[:2] for img in images}
+    sizes = set(shapes)
     how = "centre-cropped and resized" if crop else "resized whole (every pixel kept)"
     notes.insert(
         0,
-        f"{how} {len(images)} frame(s) to {size[1]}x{size[0]} (aspect ratio {first_aspect:.2f} -> "
+        f"{how} {len(shapes)} frame(s) to {size[1]}x{size[0]} (aspect ratio {first_aspect:.2f} -> "
         f"{size[1] / size[0]:.2f})"
         + (f" (input sizes: {', '.join(f'{w}x{h}' for h, w in sorted(sizes))})" if len(sizes) < 6 else ""),
     )
-    return np.stack(out), boxes, notes
+    return notes

@@ -11,7 +11,6 @@ Images are always (B, N, 3, H, W) floats in [0, 1], H and W multiples of the pat
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -285,23 +284,6 @@ class Pano3D(nn.Module):
             self.config.head.text_encoder = text_encoder
         if text_template is not None:
             self.config.head.text_template = text_template
-
-    # ----------------------------------------------------------------- prediction
-    def predict(self, images, options=None, **kwargs):
-        """Deprecated: use `pano3d.predict(model, images, options=None, **kwargs)`.
-
-        Kept so that old code runs; the model package does not depend on inference otherwise.
-        """
-        warnings.warn(
-            "Pano3D.predict is deprecated (the model no longer depends on inference); use "
-            "pano3d.predict(model, images, options=None, **kwargs)",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        # deprecated shim: the model's only upward import (allow-listed in tests/test_import_graph.py)
-        from pano3d.inference.predictor import predict
-
-        return predict(self, images, options, **kwargs)
 
     # ----------------------------------------------------------------- folders
     @classmethod

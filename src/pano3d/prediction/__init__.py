@@ -11,6 +11,7 @@ from pano3d.prediction.record import (
     NPZ_NAME,
     Prediction,
     Segment,
+    kept_points,
     resolve_min_confidence,
 )
 
@@ -20,5 +21,6 @@ __all__ = [
     "NPZ_NAME",
     "Prediction",
     "Segment",
+    "kept_points",
     "resolve_min_confidence",
 ]

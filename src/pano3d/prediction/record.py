@@ -18,7 +18,6 @@ to the frame size. rel_t is in [0, K]; it exceeds 1 only where several queries' 
 from __future__ import annotations
 
 import json
-import warnings
 import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -49,6 +48,14 @@ def resolve_min_confidence(requested: float | None, recommended: float | None = 
     if requested is not None:
         return float(requested)
     return DEFAULT_MIN_CONFIDENCE if recommended is None else float(recommended)
+
+
+def kept_points(points: np.ndarray, confidence: np.ndarray, min_confidence: float) -> np.ndarray:
+    """THE kept-point rule of every export, summary and query: (..., 3) points, (...) confidence ->
+    (...) bool, True for a finite point with confidence >= min_confidence and > 0 (confidence 0
+    marks a point dropped at prediction time: non-finite or far from the scene)."""
+    finite = np.isfinite(points).all(axis=-1) & np.isfinite(confidence)
+    return finite & (confidence >= min_confidence) & (confidence > 0)
 
 
 @dataclass
@@ -125,6 +132,10 @@ class Prediction:
     @property
     def num_frames(self) -> int:
         return int(self.images.shape[0])
+
+    def kept(self) -> np.ndarray:
+        """(N, H, W) bool: the points of the exported cloud at `min_confidence` (`kept_points`)."""
+        return kept_points(self.points, self.confidence, self.min_confidence)
 
     @property
     def has_queries(self) -> bool:
@@ -215,22 +226,6 @@ class Prediction:
         return self.relevance(embed_texts(list(texts), spec, self.text_template))
 
     # ------------------------------------------------------------------ persistence
-
-    def save(self, out_dir: str | Path, options: Any = None) -> Path:
-        """Deprecated: use `pano3d.export.writer.write_outputs(prediction, out_dir, options)`.
-
-        Writes every output (docs/outputs.md) into `out_dir`, atomically as a whole folder.
-        """
-        warnings.warn(
-            "Prediction.save is deprecated (the record no longer depends on the exporters); use "
-            "pano3d.export.writer.write_outputs(prediction, out_dir, options)",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        # deprecated shim: the only upward import of the record (allow-listed in tests/test_import_graph.py)
-        from pano3d.export.writer import write_outputs
-
-        return write_outputs(self, out_dir, options)
 
     def to_npz_arrays(self) -> dict[str, np.ndarray]:
         """The arrays of `predictions.npz` (strings as unicode arrays: loadable without pickle)."""

@@ -1,7 +1,7 @@
 """Precision of a run: fp32 (MKL, oneDNN or numpy-BLAS linears, chosen by measurement), bf16, int8.
 
 `resolve_precision(requested, device, model=...)` is the one place that decides, for inference
-(`Predictor`, `stream_predict`) and training (`Trainer`):
+(`Predictor`, `predict_stream_to_folder`) and training (`Trainer`):
 - `fp32`: float32. On CPU inference the linear kernel (MKL sgemm, oneDNN or numpy's BLAS, each
   with or without frame streams) is the fastest of them on the model's real shapes; they compute
   the same function (≤ 1e-5 apart), so the choice changes speed, not outputs.

@@ -1,0 +1,84 @@
+"""The options of a run: `PredictOptions` (every prediction) and `StreamOptions` (`--stream`,
+which holds a `PredictOptions` rather than copies of its fields)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+from pano3d.errors import UserError
+from pano3d.inference.postprocess import PostprocessConfig
+from pano3d.prediction import resolve_min_confidence
+
+Precision = Literal["auto", "fp32", "bf16", "int8"]
+
+
+@dataclass
+class PredictOptions:
+    """keyframes: memory frames of the online backbone (linspace; paper: up to 20).
+    render_chunk: frames rendered per call (bounds activation memory, not the result).
+    resolution: online backbone input side (224, 512 family, or any multiple of the patch size);
+      None = the resolution the model was trained at.
+    max_pixels: all-to-all pixel budget per frame (Pi3's loader uses 255,000).
+    max_tokens_all_to_all: refuse all-to-all requests above this many tokens (global attention).
+    precision: "auto" = the fastest of fp32 / bf16 / int8 within its error bound, measured once per
+      machine and model shape (`pano3d.runtime.precision`); "int8" = dynamic int8 linears (CPU).
+    classes: a class set name or file replacing the model's classes (open vocabulary), or None.
+    crop: centre-crop frames (online: to R x R) instead of resizing them whole (`inference.resize`).
+    """
+
+    keyframes: int = 20
+    render_chunk: int = 8
+    resolution: int | None = None
+    max_pixels: int = 255_000
+    max_tokens_all_to_all: int = 200_000
+    device: str = "cpu"
+    precision: Precision = "auto"
+    classes: str | None = None
+    progress: bool = True
+    crop: bool = False
+    postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
+
+    def validate(self) -> None:
+        if self.keyframes < 1:
+            raise UserError(f"--keyframes must be >= 1, got {self.keyframes}")
+        if self.render_chunk < 1:
+            raise UserError(f"--render-chunk must be >= 1, got {self.render_chunk}")
+        if self.resolution is not None and not 16 <= self.resolution <= 4096:
+            raise UserError(f"--resolution must be between 16 and 4096 pixels, got {self.resolution}")
+        if not 14 * 14 <= self.max_pixels <= 50_000_000:
+            raise UserError(f"--max-pixels must be between 196 and 50,000,000, got {self.max_pixels}")
+
+
+def postprocess_for(options: PredictOptions, recommended: float | None) -> PostprocessConfig:
+    """The post-processing of a run, resolved once: `options.postprocess` with its confidence
+    threshold resolved against the model's recommendation (`resolve_min_confidence`; the value is
+    stored on the prediction / in the stream's meta.json) and tiles on `options.device`."""
+    threshold = resolve_min_confidence(options.postprocess.min_confidence, recommended)
+    return replace(options.postprocess, min_confidence=threshold, device=options.device)
+
+
+@dataclass
+class StreamOptions:
+    """`predict --stream`: the run's `PredictOptions` (composed, not copied: keyframes,
+    render_chunk, resolution, precision, device, crop, post-processing), plus what the stream
+    writes. write_npz: OUT/frames/<name>.npz; compress_npz: zip them; max_sample_frames: evenly
+    spaced frames in predictions.npz and the viewer / GLB / COLMAP exports (bounds their memory);
+    frame_point_budget: at most this many points of each frame in OUT/points.ply (seeded, evenly
+    random; None: all kept points; the frame files always hold every pixel); on_chunk: called with
+    (frames done, RSS MiB) after every chunk."""
+
+    predict: PredictOptions = field(default_factory=lambda: PredictOptions(progress=False))
+    write_npz: bool = True
+    compress_npz: bool = False
+    max_sample_frames: int = 16
+    frame_point_budget: int | None = None
+    on_chunk: Callable[[int, float], None] | None = None
+
+    def validate(self) -> None:
+        self.predict.validate()
+        if self.max_sample_frames < 1:
+            raise UserError(f"max_sample_frames must be >= 1, got {self.max_sample_frames}")
+        if self.frame_point_budget is not None and self.frame_point_budget < 1:
+            raise UserError(f"--frame-points must be >= 1, got {self.frame_point_budget}")
