@@ -24,8 +24,8 @@ Call sequence (the demo's `get_reconstructed_scene`, max_bs=1, float32, no autoc
   official: pts, pan = PanSt3R.forward_inference_multi_ar(imgs, true_shape, classes, num_keyframes=k,
             use_retrieval=False, max_bs=1, outdevice="cpu"); panoptic_inference_{v1|v2}(pan logits,
             masks, sizes, multi_ar=True); must3r postprocess(pts[i][0], NORM_EXP) per view.
-  ours:     `pano3d.inference.panst3r.run_panst3r` (what `pano3d predict` runs on a converted folder:
-            `PanSt3R.predict` + `panoptic_postprocess` + `postprocess_raw`).
+  ours:     `PanSt3R.predict` (the official-order port, whose steps `pano3d predict` runs through
+            `pano3d.inference.panst3r.PanSt3RRunner`) + `panoptic_postprocess` + `postprocess_raw`.
 Frames: `--frames` random images in [-1, 1] of `--height` x `--width` (default 384 x 512, the
 512-res landscape shape of the demo), `--keyframes` linspace keyframes.
 
@@ -182,16 +182,22 @@ def official_call(official, model, images, names, keyframes: int, method: str) -
     return {"tensors": out, "pan": result["pan"], "segments": result["segments_info"]}
 
 
+@torch.no_grad()
 def ours_call(model, images, keyframes: int, method: str) -> dict:
-    from pano3d.inference.panst3r import run_panst3r
+    from pano3d.backbones.online.pointmap_head import postprocess_raw
+    from pano3d.panst3r.postprocess import panoptic_postprocess
 
-    run = run_panst3r(model, images, keyframes, model.class_embeddings, method)
-    out = {"pred_logits": run.output.pred_logits, "out_queries": run.output.out_queries}
+    run = model.predict(images, keyframes, class_embeddings=model.class_embeddings)
+    raw, logits = [r.cpu() for r in run.raw], run.pred_logits.cpu()
+    sizes = [tuple(im.shape[-2:]) for im in images]
+    panoptic = panoptic_postprocess(method, logits, [m.cpu() for m in run.native_masks()], sizes)
+    geometry = postprocess_raw(torch.stack(raw), model.config.backbone.pointmap_activation)
+    out = {"pred_logits": logits, "out_queries": run.out_queries.cpu()}
     for i in range(len(images)):
-        out[f"raw/{i}"], out[f"pred_masks/{i}"] = run.output.raw[i], run.output.pred_masks[i]
-        out[f"points/{i}"], out[f"conf/{i}"] = run.geometry["points"][i], run.geometry["conf"][i]
-    segments = [{k: s[k] for k in ("id", "query_id", "category_id")} for s in run.panoptic.segments]
-    return {"tensors": out, "pan": run.panoptic.pan, "segments": segments}
+        out[f"raw/{i}"], out[f"pred_masks/{i}"] = raw[i], run.pred_masks[i].cpu()
+        out[f"points/{i}"], out[f"conf/{i}"] = geometry["points"][i], geometry["conf"][i]
+    segments = [{k: s[k] for k in ("id", "query_id", "category_id")} for s in panoptic.segments]
+    return {"tensors": out, "pan": panoptic.pan, "segments": segments}
 
 
 def _top_ops(prof, side: str, rows: int = 15) -> list[dict]:
@@ -322,7 +328,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument(
-        "--kernels", nargs="+", default=["mkl", "onednn", "numpy"], choices=["mkl", "onednn", "numpy"],
+        "--kernels",
+        nargs="+",
+        default=["mkl", "onednn", "numpy"],
+        choices=["mkl", "onednn", "numpy"],
         help="float32 linear kernels of ours, one side each (those that do not run here are skipped)",
     )
     parser.add_argument("--profile", action="store_true", help="torch.profiler top ops of every run (slower)")

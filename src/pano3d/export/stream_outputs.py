@@ -83,17 +83,10 @@ FRAME_KEYS = tuple(f.name for f in fields(StreamFrame))
 
 
 @dataclass
-class StreamInstance:
-    """One instance of a stream (meta.json "instances"): its id in the instance maps, its class,
-    the queries behind it, its best per-chunk score, and its kept points / frames over the stream."""
+class StreamInstance(Segment):
+    """One instance of a stream (meta.json "instances"): a `Segment` whose score is its best
+    per-chunk score and whose point count is over the whole stream, plus the frames it is kept in."""
 
-    id: int
-    class_id: int
-    class_name: str
-    is_thing: bool
-    query_indices: list[int]
-    max_score: float = 0.0
-    point_count: int = 0
     frames: int = 0
 
 
@@ -174,15 +167,11 @@ def ply_stream_header(num_points: int) -> bytes:
 
 
 def stream_segments(meta: StreamMeta) -> list[Segment]:
-    """The segments of a stream (its instances), point counts over the whole stream."""
+    """The segments of a stream (its instances kept in some frame), point counts over the whole stream."""
+    names = [f.name for f in fields(Segment)]
     return [
-        Segment(
-            id=entry.id, class_id=entry.class_id, class_name=entry.class_name, is_thing=entry.is_thing,
-            score=entry.max_score, query_indices=list(entry.query_indices), point_count=entry.point_count,
-        )
-        for entry in meta.instances
-        if entry.frames > 0
-    ]  # fmt: skip
+        Segment(**{name: getattr(entry, name) for name in names}) for entry in meta.instances if entry.frames
+    ]
 
 
 def frames_prediction(

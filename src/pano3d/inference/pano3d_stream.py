@@ -56,10 +56,11 @@ class Pano3DStreamSegmenter:
                 key,
                 StreamInstance(
                     id=key, class_id=segment.class_id, class_name=segment.class_name,
-                    is_thing=segment.is_thing, query_indices=[key - 1] if segment.is_thing else [],
+                    is_thing=segment.is_thing, score=0.0,
+                    query_indices=[key - 1] if segment.is_thing else [],
                 ),
             )  # fmt: skip
-            entry.max_score = max(entry.max_score, float(segment.score))
+            entry.score = max(entry.score, float(segment.score))
         return result.semantic, query_instance_ids(result, self.num_queries)
 
     def end_stream(self) -> None:

@@ -135,7 +135,7 @@ class PanSt3RStreamSegmenter:
             StreamInstance(
                 id=s["id"], class_id=s["category_id"], class_name=self.class_names[s["category_id"]],
                 is_thing=True, query_indices=[s["query_id"]],
-                max_score=float(self.query_scores[s["query_id"]]),
+                score=float(self.query_scores[s["query_id"]]),
             )
             for s in self.standard.segments
         ]  # fmt: skip
