@@ -117,7 +117,14 @@ def test_lazy_files_and_atomic_replacement(model, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "old.txt").write_text("old")
-    summary = stream_predict(model, FrameFiles(paths), out, StreamingOptions(keyframes=2, chunk=2))
+    with pytest.raises(UserError, match="refusing to replace"):  # not an earlier output, as pano3d.save
+        predict_stream_to_folder(model, FrameFiles(paths), out, StreamingOptions(keyframes=2, chunk=2))
+    (out / "meta.json").write_text("{}")  # an earlier output holding a file of the user's
+    with pytest.raises(UserError, match="--overwrite"):
+        predict_stream_to_folder(model, FrameFiles(paths), out, StreamingOptions(keyframes=2, chunk=2))
+    summary = stream_predict(
+        model, FrameFiles(paths), out, StreamingOptions(keyframes=2, chunk=2, overwrite=True)
+    )
     assert summary.size == [64, 64]  # the tiny model's 64 px working size
     assert not (out / "old.txt").exists() and len(list((out / "frames").glob("*.npz"))) == 5
 

@@ -273,6 +273,7 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
     stream = StreamOptions(
         predict=options,
         frame_point_budget=args.frame_points,
+        overwrite=args.overwrite,
         on_chunk=lambda done, rss: (bar.update(done - bar.n), bar.set_postfix(rss=f"{rss:.0f}MiB")),
     )
     summary = predict_stream_to_folder(model, frames, args.output, stream)

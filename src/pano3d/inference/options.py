@@ -67,7 +67,7 @@ class StreamOptions:
     spaced frames in predictions.npz and the viewer / GLB / COLMAP exports (bounds their memory);
     frame_point_budget: at most this many points of each frame in OUT/points.ply (seeded, evenly
     random; None: all kept points; the frame files always hold every pixel); on_chunk: called with
-    (frames done, RSS MiB) after every chunk."""
+    (frames done, RSS MiB) after every chunk; overwrite: as `ExportOptions.overwrite`."""
 
     predict: PredictOptions = field(default_factory=lambda: PredictOptions(progress=False))
     write_npz: bool = True
@@ -75,6 +75,7 @@ class StreamOptions:
     max_sample_frames: int = 16
     frame_point_budget: int | None = None
     on_chunk: Callable[[int, float], None] | None = None
+    overwrite: bool = False  # replace an earlier output even if it holds files pano3d did not write
 
     def validate(self) -> None:
         self.predict.validate()

@@ -39,12 +39,14 @@ from pano3d.backbones.online.loop import batched
 from pano3d.errors import UserError
 from pano3d.export.stream_outputs import (
     FRAMES_DIR,
+    META_NAME,
     FinishOptions,
     StreamFrame,
     StreamMeta,
     finish_stream_folder,
     frame_path,
 )
+from pano3d.export.writer import OUTPUT_NAMES
 from pano3d.inference.chunks import chunk_geometry, replaced_note
 from pano3d.inference.cleanup import (
     SphereSample,
@@ -60,8 +62,8 @@ from pano3d.inference.options import StreamOptions, postprocess_for
 from pano3d.inference.resize import fit_frame, resize_notes
 from pano3d.inference.runner import Runner
 from pano3d.inference.runners import runner_for
-from pano3d.prediction import Prediction
-from pano3d.utils.atomic import atomic_dir
+from pano3d.prediction import NPZ_NAME, Prediction
+from pano3d.utils.atomic import atomic_dir, check_replaceable_dir
 
 
 class FrameFiles:
@@ -170,11 +172,18 @@ def predict_stream_to_folder(
     if not runner.streams:
         raise UserError("--stream needs a model with the online backbone (this one is all-to-all)")
     config = postprocess_for(predict, runner.recommended_min_confidence)
+    out_dir = Path(out_dir)
+    check_replaceable_dir(  # before any work
+        out_dir,
+        (NPZ_NAME, META_NAME),
+        "a 'pano3d predict' output",
+        ours=OUTPUT_NAMES,
+        overwrite=options.overwrite,
+    )
     keyframes, key_items = _keyframe_items(runner, frames, keyframe_frames)
     if not key_items:
         raise UserError("no keyframes to predict on")
     size = runner.target_size(*key_items[0][1].shape[:2])
-    out_dir = Path(out_dir)
     with atomic_dir(out_dir) as tmp:
         (tmp / FRAMES_DIR).mkdir()
         with runner.running(size, predict.render_chunk) as precision:
