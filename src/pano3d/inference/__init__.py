@@ -1,5 +1,6 @@
-"""Inference: input frames, the online loop, the predictor, post-processing and streaming.
+"""Inference: input frames, one runner per model kind, the chunk post-processor, the predictor and
+streaming (docs/architecture.md, "Data flow of predict and predict --stream").
 
-It produces the `pano3d.prediction.Prediction` record (`pano3d.inference.prediction` re-exports it,
-the old import path). Kept free of heavy imports; use the modules directly.
+It produces the `pano3d.prediction.Prediction` record. Kept free of heavy imports; use the modules
+directly.
 """
