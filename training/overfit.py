@@ -35,7 +35,7 @@ import torch
 from pano3d.config import from_dict
 from pano3d.data.reader import SceneFolder, list_scene_folders
 from pano3d.eval.cameras import THRESHOLDS, pair_errors, rotation_angle_deg
-from pano3d.inference.predictor import cameras_from_geometry
+from pano3d.inference.chunks import cameras_from_geometry
 from pano3d.losses.config import OnlineGeometryConfig
 from pano3d.losses.geometry_online import online_geometry_loss
 from pano3d.model import Pano3D
