@@ -24,7 +24,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("export", "convert", "train"),
     ("inference",),
     ("eval",),
-    ("recipes",),  # recipe steps that predict and score with eval's code (phase D, real photos)
+    ("recipes", "app"),  # recipe steps that predict and score with eval's code; the web app
     ("cli",),
     ("__main__",),
 ]

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pano3d import __version__
 from pano3d.errors import UserError
 
-VERBS = ("synth", "train", "predict", "query", "eval", "convert", "demo")
+VERBS = ("synth", "train", "predict", "query", "eval", "convert", "demo", "app")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -52,11 +52,11 @@
   scene.add(cloud);
 
   const frustumPositions = f32(data.frustums);
-  if (frustumPositions.length > 0) {
-    const frustumGeometry = new THREE.BufferGeometry();
-    frustumGeometry.setAttribute("position", new THREE.BufferAttribute(frustumPositions, 3));
-    scene.add(new THREE.LineSegments(frustumGeometry, new THREE.LineBasicMaterial({ color: 0xff4020 })));
-  }
+  const frustumGeometry = new THREE.BufferGeometry();
+  frustumGeometry.setAttribute("position", new THREE.BufferAttribute(frustumPositions, 3));
+  const frustums = new THREE.LineSegments(frustumGeometry, new THREE.LineBasicMaterial({ color: 0xff4020 }));
+  frustums.visible = frustumPositions.length > 0;
+  scene.add(frustums);
 
   // Start behind the first photo's camera, looking the way it looked (OpenCV axes: y down).
   const controls = new THREE.OrbitControls(camera, renderer.domElement);
@@ -101,9 +101,48 @@
     return [palette[3 * i], palette[3 * i + 1], palette[3 * i + 2]];
   }
 
-  function legendRow(color, text) {
+  // ---------------------------------------------------------------- filters
+  // Points are drawn through an index buffer of the visible ones: confidence >= the slider, class
+  // not hidden, segment not hidden. Clicking a legend row hides / shows its class or segment.
+  const hiddenClasses = new Set();
+  const hiddenSegments = new Set();
+  let minConfidenceIndex = 0;
+  let shown = count;
+  function updateVisibility() {
+    const visible = new Uint32Array(count);
+    let n = 0;
+    for (let i = 0; i < count; i++) {
+      if (confidenceIndex[i] < minConfidenceIndex) continue;
+      if (hiddenClasses.size && hiddenClasses.has(semantic[i])) continue;
+      if (hiddenSegments.size && hiddenSegments.has(instance[i])) continue;
+      visible[n++] = i;
+    }
+    geometry.setIndex(new THREE.BufferAttribute(visible.slice(0, n), 1));
+    shown = n;
+    document.body.dataset.shown = String(n);
+    document.getElementById("stats").textContent =
+      (n === count ? count.toLocaleString("en") : n.toLocaleString("en") + " of " + count.toLocaleString("en")) +
+      " points, " + data.frame_names.length + " cameras, " + data.segments.length + " segments";
+  }
+  function confidenceAt(index) {
+    const [lo, hi] = data.confidence_range;
+    return lo * Math.pow(hi / Math.max(lo, 1e-9), index / 255);
+  }
+
+  function legendRow(color, text, hiddenSet, key) {
     const row = document.createElement("div");
     row.className = "legend-row";
+    if (hiddenSet) {
+      row.classList.add("filter");
+      row.classList.toggle("hidden", hiddenSet.has(key));
+      row.title = "click to hide / show";
+      row.addEventListener("click", () => {
+        if (hiddenSet.has(key)) hiddenSet.delete(key);
+        else hiddenSet.add(key);
+        row.classList.toggle("hidden", hiddenSet.has(key));
+        updateVisibility();
+      });
+    }
     const swatch = document.createElement("span");
     swatch.className = "swatch";
     swatch.style.background = "rgb(" + color.join(",") + ")";
@@ -122,8 +161,11 @@
     if (mode === "instance") {
       title.textContent = "Instances";
       for (const s of data.segments) {
-        if (s.shown_points > 0) legendRow(paletteColor(instancePalette, s.id), "#" + s.id + " " + s.class_name);
+        if (s.shown_points > 0) {
+          legendRow(paletteColor(instancePalette, s.id), "#" + s.id + " " + s.class_name, hiddenSegments, s.id);
+        }
       }
+      legendRow(paletteColor(instancePalette, -1), "no segment", hiddenSegments, 0);
     } else if (mode === "confidence") {
       title.textContent = "Confidence (log scale)";
       legendRow([viridis[0], viridis[1], viridis[2]], "low  " + data.confidence_range[0].toFixed(2));
@@ -135,7 +177,13 @@
       legendRow([40, 230, 60], q.max.toFixed(3) + "  \u201c" + q.text + "\u201d");
     } else {
       title.textContent = mode === "rgb" ? "Classes (Semantic mode colours)" : "Classes";
-      data.present_classes.forEach((c) => legendRow(paletteColor(classPalette, c), data.class_names[c]));
+      data.present_classes.forEach((c) => legendRow(paletteColor(classPalette, c), data.class_names[c], hiddenClasses, c));
+    }
+    if (mode === "instance" || mode === "rgb" || mode === "semantic") {
+      const hint = document.createElement("div");
+      hint.className = "legend-hint";
+      hint.textContent = "Click a row to hide or show it.";
+      legend.appendChild(hint);
     }
   }
 
@@ -177,6 +225,18 @@
   document.getElementById("point-size").addEventListener("input", (event) => {
     material.size = radius * 0.004 * Number(event.target.value);
   });
+  const confidenceSlider = document.getElementById("min-confidence");
+  const confidenceLabel = document.getElementById("min-confidence-value");
+  function setMinConfidence(index) {
+    minConfidenceIndex = Math.max(0, Math.min(255, Math.round(index)));
+    confidenceSlider.value = String(minConfidenceIndex);
+    confidenceLabel.textContent = minConfidenceIndex === 0 ? "all" : "\u2265 " + confidenceAt(minConfidenceIndex).toFixed(2);
+    updateVisibility();
+  }
+  confidenceSlider.addEventListener("input", () => setMinConfidence(Number(confidenceSlider.value)));
+  const camerasBox = document.getElementById("show-cameras");
+  camerasBox.disabled = frustumPositions.length === 0;
+  camerasBox.addEventListener("change", () => (frustums.visible = camerasBox.checked && frustumPositions.length > 0));
 
   // ---------------------------------------------------------------- click to inspect
   const info = document.getElementById("info");
@@ -229,13 +289,18 @@
     modeSelect.value = mode;
     applyMode(mode);
   };
+  window.pano3dSetMinConfidence = setMinConfidence;
+  window.pano3dToggleClass = (c) => (hiddenClasses.has(c) ? hiddenClasses.delete(c) : hiddenClasses.add(c), updateVisibility(), shown);
+  window.pano3dToggleSegment = (s) => (hiddenSegments.has(s) ? hiddenSegments.delete(s) : hiddenSegments.add(s), updateVisibility(), shown);
 
   document.getElementById("title").textContent = data.title;
-  document.getElementById("stats").textContent =
-    count.toLocaleString("en") + " points, " + data.frame_names.length + " cameras, " + data.segments.length + " segments";
 
+  // "viewer.html#mode=query:0" opens in that colour mode (the app shows a new query this way)
+  const requested = new URLSearchParams(window.location.hash.slice(1)).get("mode");
+  const initialMode = modes.some(([value]) => value === requested) ? requested : "rgb";
   resize();
-  applyMode("rgb");
+  setMinConfidence(0);
+  window.pano3dSetMode(initialMode);
   function frame() {
     controls.update();
     renderer.render(scene, camera);
