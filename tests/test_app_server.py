@@ -58,18 +58,19 @@ def _status(page, selector: str, before: int, timeout: float = 120_000) -> tuple
 
 def _click_and_wait(page, button: str, selector: str, timeout: float = 120_000) -> tuple[str, str]:
     before = _seq(page, selector)
-    page.locator(button).click()
+    page.locator(button).click(no_wait_after=True)  # the 3D view's iframe may be navigating
     return _status(page, selector, before, timeout)
 
 
 def _reconstruct(page, files, timeout: float = 120_000) -> tuple[str, str]:
+    if page.locator("#pano3d-upload tr.file").count():  # the files of the run before
+        page.locator("#pano3d-upload button[aria-label='Clear']").first.click()
+        page.wait_for_function("document.querySelectorAll('#pano3d-upload tr.file').length === 0")
     page.locator("#pano3d-upload input[type=file]").set_input_files([str(f) for f in files])
     page.wait_for_function(
         f"document.querySelectorAll('#pano3d-upload tr.file').length === {len(files)}", timeout=30_000
     )
-    result = _click_and_wait(page, "#pano3d-run", "#pano3d-status", timeout)
-    page.locator("#pano3d-upload button[aria-label='Clear']").first.click()
-    return result
+    return _click_and_wait(page, "#pano3d-run", "#pano3d-status", timeout)
 
 
 def test_app_end_to_end_in_headless_chromium(tmp_path):
@@ -87,6 +88,7 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
             requests: list[str] = []
             page.on("request", lambda r: requests.append(r.url))
             page.goto(server.url)
+            page.locator("#pano3d-status [data-seq]").wait_for(timeout=30_000)
             assert "Up to 8 files, 20 MB each" in page.locator("#pano3d-limits").inner_text()
 
             # no file at all, then the bad uploads of issue 32: each a message, the server goes on
@@ -109,6 +111,7 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
             kind, text = _reconstruct(page, photos)
             assert kind == "ok", text + server.server_log()
             assert text.startswith("4 frames at ")
+            print(text)
             frame = page.frame_locator("#pano3d-frame")
             frame.locator("body[data-ready='1']").wait_for(timeout=60_000)
             seconds_to_view = time.monotonic() - start
@@ -118,7 +121,7 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
             assert stats["painted"] > 2000, stats
             table = page.locator("#pano3d-segments").inner_text().split()
             assert table.count("thing") + table.count("stuff") >= 2, table
-            page.get_by_role("tab", name="Frames").click()
+            page.get_by_role("tab", name="Frames").click(no_wait_after=True)
             assert page.locator("#pano3d-overlays img").count() == 4
 
             # the viewer's filters: the confidence slider and a hidden class reduce the cloud
@@ -147,7 +150,7 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
             assert "relevance" in ranked and any(c in ranked for c in ("chair", "table", "wall", "floor")), (
                 ranked
             )
-            page.get_by_role("tab", name="Relevance").click()
+            page.get_by_role("tab", name="Relevance").click(no_wait_after=True)
             assert page.locator("#pano3d-relevance img").count() == 4
 
             print(f"query done after {time.monotonic() - began:.1f} s")
@@ -187,5 +190,5 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
         print(f"upload to first 3D view (4 photos, 256x192): {seconds_to_view:.1f} s")
     finally:
         code = server.stop()
-    assert code == 0, server.server_log()
+    assert code in (0, 130), server.server_log()  # 130: "interrupted", as after Ctrl-C
     assert list(server.tmp.glob("pano3d-app-*")) == []

@@ -90,7 +90,7 @@ def test_viewer_renders_offline_in_headless_chromium(tmp_path):
         instance_rows = browser.evaluate(
             "(window.pano3dSetMode('instance'), document.querySelectorAll('#legend .legend-row').length)"
         )
-        assert instance_rows == 3
+        assert instance_rows == 4  # three segments and "no segment"
         # click-to-inspect: the centre of the canvas hits a point
         browser.evaluate("window.pano3dSetMode('rgb')")
         info = browser.evaluate("(window.pano3dInspect(0), document.getElementById('info').textContent)")
@@ -113,6 +113,42 @@ def test_viewer_renders_offline_in_headless_chromium(tmp_path):
         browser.open(empty_path.as_uri())
         assert browser.evaluate("document.getElementById('stats').textContent").startswith("0 points")
         browser.evaluate("(window.pano3dSetMode('confidence'), window.pano3dSetMode('instance'), 1)")
+        assert browser.problems() == []
+
+
+@pytest.mark.chromium
+def test_viewer_filters_by_confidence_class_and_segment(tmp_path):
+    pred = make_prediction()
+    cloud = point_cloud(pred, 1.0)
+    relevance = QueryRelevance("chair", np.linspace(0.0, 1.0, len(cloud)))
+    page_path = tmp_path / "viewer.html"
+    page_path.write_text(viewer_html(pred, cloud, queries=[relevance]), encoding="utf-8")
+    total = len(cloud)
+    with _chromium_or_skip() as browser:
+        browser.open(page_path.as_uri() + "#mode=query:0")  # the app opens a new query this way
+        assert browser.evaluate("document.body.dataset.mode") == "query:0"
+        assert int(browser.evaluate("document.body.dataset.shown")) == total
+        # the slider hides the least confident points (its index is log-scaled between 2nd / 98th pct)
+        shown = browser.evaluate("(window.pano3dSetMinConfidence(200), Number(document.body.dataset.shown))")
+        assert 0 < shown < total
+        assert browser.evaluate("document.getElementById('stats').textContent").startswith(f"{shown:,} of ")
+        browser.evaluate("window.pano3dSetMinConfidence(0)")
+        # a hidden class / segment removes exactly its points
+        chair = int((cloud.semantic == 1).sum())
+        assert browser.evaluate("window.pano3dToggleClass(1)") == total - chair
+        assert browser.evaluate("window.pano3dToggleClass(1)") == total
+        table = int((cloud.instance == 3).sum())
+        assert browser.evaluate("window.pano3dToggleSegment(3)") == total - table
+        # clicking a legend row toggles its segment too; hidden rows are marked
+        browser.evaluate("window.pano3dSetMode('instance')")
+        rows = "Array.from(document.querySelectorAll('#legend .legend-row'))"
+        hidden = browser.evaluate(f"{rows}.filter(r => r.classList.contains('hidden')).map(r => r.textContent)")
+        assert hidden == ["#3 table"]
+        after = browser.evaluate(f"({rows}[0].click(), Number(document.body.dataset.shown))")
+        assert after == total - table - int((cloud.instance == 1).sum())
+        # cameras on / off
+        browser.evaluate("document.getElementById('show-cameras').click()")
+        assert browser.evaluate("document.getElementById('show-cameras').checked") is False
         assert browser.problems() == []
 
 

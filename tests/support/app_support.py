@@ -120,7 +120,8 @@ class AppServer:
         return buffer
 
     def server_log(self) -> str:
-        self.log.flush()
+        if not self.log.closed:
+            self.log.flush()
         return (self.root / "server.log").read_text()
 
     def session_folders(self) -> list[Path]:
