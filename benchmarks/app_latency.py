@@ -8,7 +8,8 @@ precision probe unless cached). While a run works, a second tab opens the page a
 (answered at once with "reconstruct some photos first": an event of another queue group), and
 both latencies are recorded. Every row records the load average; the CPU flags go in the header.
 
-    python benchmarks/app_latency.py --photos 8 --size 512x384 --repeats 2 -o benchmarks/results/app_latency.json
+    python benchmarks/app_latency.py --photos 8 --size 512x384 --repeats 2 \
+        -o benchmarks/results/app_latency_avx2.json
 """
 
 from __future__ import annotations
@@ -69,7 +70,8 @@ def one_run(browser, url: str, photos: list[Path]) -> dict:
     second_event_s = time.perf_counter() - mark
     other.close()
 
-    page.wait_for_function(f"Number(document.querySelector('#pano3d-status [data-seq]').dataset.seq) > {before}")
+    seq = "Number(document.querySelector('#pano3d-status [data-seq]').dataset.seq)"
+    page.wait_for_function(f"{seq} > {before}")
     status = page.locator("#pano3d-status [data-kind]").first
     if status.get_attribute("data-kind") != "ok":
         raise SystemExit(f"the run failed: {status.inner_text()}")

@@ -142,7 +142,7 @@ def test_viewer_filters_by_confidence_class_and_segment(tmp_path):
         # clicking a legend row toggles its segment too; hidden rows are marked
         browser.evaluate("window.pano3dSetMode('instance')")
         rows = "Array.from(document.querySelectorAll('#legend .legend-row'))"
-        hidden = browser.evaluate(f"{rows}.filter(r => r.classList.contains('hidden')).map(r => r.textContent)")
+        hidden = browser.evaluate(f"{rows}.filter(r => r.matches('.hidden')).map(r => r.textContent)")
         assert hidden == ["#3 table"]
         after = browser.evaluate(f"({rows}[0].click(), Number(document.body.dataset.shown))")
         assert after == total - table - int((cloud.instance == 1).sum())
