@@ -48,6 +48,7 @@ def start_server(extra: list[str]) -> tuple[subprocess.Popen, str]:
 
 def one_run(browser, url: str, photos: list[Path]) -> dict:
     page = browser.new_page(viewport={"width": 1280, "height": 1000})
+    page.set_default_timeout(900_000)  # a loaded machine: every wait may be long
     page.goto(url)
     page.locator("#pano3d-status [data-seq]").wait_for()
     start = time.perf_counter()
@@ -60,6 +61,7 @@ def one_run(browser, url: str, photos: list[Path]) -> dict:
 
     # a second user meanwhile: open the page, send a query-group event
     other = browser.new_page()
+    other.set_default_timeout(900_000)
     other.goto(url)
     other.locator("#pano3d-run").wait_for()
     second_page_s = time.perf_counter() - clicked

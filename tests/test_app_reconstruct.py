@@ -13,7 +13,7 @@ from pano3d.app.sessions import SessionStore
 from pano3d.errors import UserError
 from pano3d.model import Pano3D
 from pano3d.model.config import pano3d_preset
-from support.app_support import write_photos
+from support.app_support import write_bad_inputs, write_photos
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +64,15 @@ def test_a_run_writes_the_predict_output_and_reports_progress(tmp_path, model_di
     )
     assert (session.result_dir / "predictions.npz").read_bytes() == before and session.version == 1
     store.close_all()
+
+
+def test_a_video_is_sampled_and_capped(tmp_path, model_dir):
+    video = write_bad_inputs(tmp_path / "inputs")["video"]  # 10 frames, 64x48
+    session = SessionStore(root=tmp_path / "sessions").get("tab")
+    result, _ = _run(session, [video], model_dir, every=2, max_frames=3)
+    assert result.frames == 3
+    names = json.loads((session.result_dir / "panoptic.json").read_text())["images"]
+    assert [n["file_name"] for n in names] == ["walk_000000", "walk_000002", "walk_000004"]
 
 
 def test_only_offered_models_run_and_settings_are_checked(tmp_path, model_dir):

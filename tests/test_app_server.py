@@ -19,6 +19,7 @@ from support.app_support import (
     CHROMIUM_ARGS,
     AppServer,
     browser_or_skip,
+    save_screenshot,
     write_bad_inputs,
     write_photos,
 )
@@ -103,26 +104,33 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
             for name, words in expected.items():
                 kind, text = _reconstruct(page, [bad[name]])
                 assert kind == "error" and words in text and bad[name].name in text, (name, text)
+                if name == "huge":
+                    save_screenshot(page.locator("#pano3d-status"), "app_error")
 
             print(f"bad uploads done after {time.monotonic() - began:.1f} s")
             # a good run: 4 photos with the shipped model
             start = time.monotonic()
             page.locator("#pano3d-precision").get_by_label("fp32").check()
+            page.locator("#pano3d-settings").get_by_text("Settings").click()
+            page.locator("#pano3d-resolution input").fill("128")  # the shipped model at a small size
             kind, text = _reconstruct(page, photos)
             assert kind == "ok", text + server.server_log()
             assert text.startswith("4 frames at ")
             print(text)
             frame = page.frame_locator("#pano3d-frame")
             frame.locator("body[data-ready='1']").wait_for(timeout=60_000)
+            save_screenshot(page, "app_page")
             seconds_to_view = time.monotonic() - start
             shown = int(frame.locator("body").get_attribute("data-shown"))
             assert shown > 10_000
             stats = page.frame(url=lambda u: "viewer.html" in u).evaluate(CANVAS_STATS)
             assert stats["painted"] > 2000, stats
+            save_screenshot(page.locator("#pano3d-segments"), "app_segments")
             table = page.locator("#pano3d-segments").inner_text().split()
             assert table.count("thing") + table.count("stuff") >= 2, table
             page.get_by_role("tab", name="Frames").click(no_wait_after=True)
             assert page.locator("#pano3d-overlays img").count() == 4
+            save_screenshot(page.locator("#pano3d-overlays"), "app_frames")
 
             # the viewer's filters: the confidence slider and a hidden class reduce the cloud
             viewer = page.frame(url=lambda u: "viewer.html" in u)
@@ -130,7 +138,8 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
                 viewer.evaluate("(window.pano3dSetMinConfidence(128), Number(document.body.dataset.shown))")
                 < shown
             )
-            viewer.evaluate("window.pano3dSetMinConfidence(0)")
+            viewer.evaluate("(window.pano3dSetMode('instance'), window.pano3dSetMinConfidence(0))")
+            save_screenshot(page.locator("#pano3d-viewer"), "app_view_instance")
             first_class = viewer.evaluate(
                 "JSON.parse(document.getElementById('pano3d-data').textContent).present_classes[0]"
             )
@@ -146,12 +155,15 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
             assert "Relevance" in viewer.locator("#legend").inner_text()
             stats = viewer.evaluate(CANVAS_STATS)
             assert stats["green"] > 100, stats
+            save_screenshot(page.locator("#pano3d-viewer"), "app_query_view")
+            save_screenshot(page.locator("#pano3d-query-table"), "app_query_segments")
             ranked = page.locator("#pano3d-query-table").inner_text()
             assert "relevance" in ranked and any(c in ranked for c in ("chair", "table", "wall", "floor")), (
                 ranked
             )
             page.get_by_role("tab", name="Relevance").click(no_wait_after=True)
             assert page.locator("#pano3d-relevance img").count() == 4
+            save_screenshot(page.locator("#pano3d-relevance"), "app_relevance")
 
             print(f"query done after {time.monotonic() - began:.1f} s")
             # the whole output folder as a zip
@@ -183,6 +195,7 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
             while server.session_folders() and time.monotonic() < deadline:
                 time.sleep(0.5)
             assert server.session_folders() == []
+            print(f"session folder removed {40 - (deadline - time.monotonic()):.1f} s after the tab closed")
             with urllib.request.urlopen(server.url, timeout=10) as response:  # still serving
                 assert response.status == 200
             browser.close()

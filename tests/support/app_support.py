@@ -83,6 +83,7 @@ class AppServer:
             PYTHONPATH=os.pathsep.join([str(guard), str(src), os.environ.get("PYTHONPATH", "")]),
             PANO3D_TEST_CONNECT_LOG=str(self.connect_log),
             PYTHONUNBUFFERED="1",
+            GRADIO_HEARTBEAT_INTERVAL="1",  # a closed tab is noticed within a second (default 15 s)
         )
         env.pop("GRADIO_ANALYTICS_ENABLED", None)  # the app must turn analytics off by itself
         self.log = (root / "server.log").open("w+")
@@ -196,3 +197,17 @@ def blank_png(width: int, height: int) -> bytes:
     body = b"".join(packer.compress(row) for _ in range(height)) + packer.flush()
     header = struct.pack(">IIBBBBB", width, height, 1, 0, 0, 0, 0)
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", body) + chunk(b"IEND", b"")
+
+
+def save_screenshot(target, name: str) -> None:
+    """With PANO3D_APP_SCREENSHOTS=DIR, a screenshot of `target` (a page or a locator) as
+    DIR/<name>.png, reduced to 128 colours to keep docs/ small; otherwise nothing."""
+    folder = os.environ.get("PANO3D_APP_SCREENSHOTS")
+    if not folder:
+        return
+    import io
+
+    whole = {"full_page": True} if hasattr(target, "goto") else {}  # a page: all of it, not the viewport
+    shot = Image.open(io.BytesIO(target.screenshot(**whole))).convert("RGB")
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    shot.quantize(128, method=Image.Quantize.MEDIANCUT).save(Path(folder) / f"{name}.png", optimize=True)

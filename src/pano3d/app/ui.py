@@ -177,10 +177,14 @@ def build_blocks(config: AppConfig, choices: list[tuple[str, str]], store: Sessi
                     elem_id="pano3d-max-frames",
                 )
                 model = gr.Dropdown(choices, value=choices[0][1], label="model", elem_id="pano3d-model")
-                with gr.Accordion("Settings", open=False):
+                with gr.Accordion("Settings", open=False, elem_id="pano3d-settings"):
                     keyframes = gr.Slider(1, 64, value=20, step=1, label="keyframes (online backbone memory)")
                     resolution = gr.Number(
-                        0, label="model input size in pixels (0 = the model's own)", precision=0, minimum=0
+                        0,
+                        label="model input size in pixels (0 = the model's own)",
+                        precision=0,
+                        minimum=0,
+                        elem_id="pano3d-resolution",
                     )
                 precision = gr.Radio(
                     list(PRECISIONS), value=config.precision, label="precision", elem_id="pano3d-precision"
