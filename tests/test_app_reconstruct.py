@@ -15,6 +15,8 @@ from pano3d.model import Pano3D
 from pano3d.model.config import pano3d_preset
 from support.app_support import write_bad_inputs, write_photos
 
+FIXTURES = Path(__file__).parent / "fixtures"
+
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory):
@@ -104,3 +106,31 @@ def test_class_names_and_model_choices(tmp_path, model_dir):
     assert model_choices([model_dir], Path(model_dir).parent) == choices[1:]  # no repeats
     with pytest.raises(UserError):
         model_choices([str(tmp_path / "missing")])
+
+
+def test_converted_folders_are_offered_and_a_panst3r_folder_runs_and_answers_queries(tmp_path):
+    pytest.importorskip("transformers")
+    pytest.importorskip("sentencepiece")
+    from pano3d.app.models import describe_model
+    from pano3d.app.query import run_query
+    from pano3d.convert.must3r import convert_must3r
+    from support.panst3r_support import convert_fixture
+
+    must3r = convert_must3r(FIXTURES / "must3r" / "checkpoint.pth", tmp_path / "must3r")
+    assert describe_model(str(must3r)) == f"{must3r} (MUSt3R backbone)"
+    panst3r = str(convert_fixture(tmp_path))
+    assert describe_model(panst3r) == f"{panst3r} (PanSt3R)"
+    photos = write_photos(tmp_path / "photos", count=3, size=(96, 64))
+    session = SessionStore(root=tmp_path / "sessions").get("tab")
+    result = reconstruct(
+        session,
+        [(f, f.name) for f in photos],
+        RunSettings(model=panst3r, precision="fp32", resolution=96, keyframes=2),
+        AppConfig(models=[panst3r]),
+        ModelCache(),
+        {panst3r},
+        lambda *a: None,
+    )
+    assert result.frames == 3 and (session.result_dir / "viewer.html").is_file()
+    found = run_query(session, "a wooden floor")
+    assert found.mode_index == 0 and (session.result_dir / "query" / found.overlay_folder).is_dir()

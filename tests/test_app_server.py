@@ -9,6 +9,7 @@ folder; stopping the server removes the rest.
 from __future__ import annotations
 
 import time
+import urllib.error
 import urllib.request
 import zipfile
 
@@ -198,6 +199,10 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
             print(f"session folder removed {40 - (deadline - time.monotonic()):.1f} s after the tab closed")
             with urllib.request.urlopen(server.url, timeout=10) as response:  # still serving
                 assert response.status == 200
+            for token in ("x" * 22, "../../etc"):  # an unknown or a closed session's token: nothing
+                with pytest.raises(urllib.error.HTTPError) as error:
+                    urllib.request.urlopen(f"{server.url}pano3d/{token}/viewer.html", timeout=10)
+                assert error.value.code == 404
             browser.close()
         assert server.outbound_connections() == []
         print(f"upload to first 3D view (4 photos, 256x192): {seconds_to_view:.1f} s")
