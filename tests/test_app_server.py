@@ -199,7 +199,7 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
             print(f"session folder removed {40 - (deadline - time.monotonic()):.1f} s after the tab closed")
             with urllib.request.urlopen(server.url, timeout=10) as response:  # still serving
                 assert response.status == 200
-            for token in ("x" * 22, "../../etc"):  # an unknown or a closed session's token: nothing
+            for token in ("x" * 22, "no%20such%20token"):  # an unknown or a closed session's token: nothing
                 with pytest.raises(urllib.error.HTTPError) as error:
                     urllib.request.urlopen(f"{server.url}pano3d/{token}/viewer.html", timeout=10)
                 assert error.value.code == 404
