@@ -208,6 +208,6 @@ def save_screenshot(target, name: str) -> None:
     import io
 
     whole = {"full_page": True} if hasattr(target, "goto") else {}  # a page: all of it, not the viewport
-    shot = Image.open(io.BytesIO(target.screenshot(**whole))).convert("RGB")
+    shot = Image.open(io.BytesIO(target.screenshot(timeout=120_000, **whole))).convert("RGB")
     Path(folder).mkdir(parents=True, exist_ok=True)
     shot.quantize(128, method=Image.Quantize.MEDIANCUT).save(Path(folder) / f"{name}.png", optimize=True)
