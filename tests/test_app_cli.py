@@ -2,8 +2,6 @@
 
 import sys
 
-import pytest
-
 from pano3d.cli.main import main
 
 
@@ -15,13 +13,11 @@ def _error(capsys, argv) -> str:
 
 
 def test_help_lists_the_app_and_its_options(capsys):
-    with pytest.raises(SystemExit):
-        main(["app", "--help"])
+    assert main(["app", "--help"]) == 0
     out = capsys.readouterr().out
     for option in ("--model", "--host", "--port", "--models-dir", "--max-files"):
         assert option in out
-    with pytest.raises(SystemExit):
-        main(["--help"])
+    assert main(["--help"]) == 0
     assert "app" in capsys.readouterr().out
 
 
