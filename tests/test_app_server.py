@@ -209,4 +209,4 @@ def test_app_end_to_end_in_headless_chromium(tmp_path):
     finally:
         code = server.stop()
     assert code in (0, 130), server.server_log()  # 130: "interrupted", as after Ctrl-C
-    assert list(server.tmp.glob("pano3d-app-*")) == []
+    assert list(server.tmp.iterdir()) == []  # the sessions' root, gradio's cache with it, is gone

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import re
+import signal
 import socket
 import sys
 from collections.abc import Callable
@@ -94,7 +95,7 @@ def serve(
     on_ready: Callable[[str], None] | None = None,
 ) -> None:
     """Serve until interrupted; the sessions' temporary root is removed on the way out."""
-    store = store or SessionStore(config.max_sessions, config.session_ttl_s)
+    store = SessionStore(config.max_sessions, config.session_ttl_s) if store is None else store
     try:
         app = build_app(config, choices, store)
         sock = listen(config.host, config.port)
@@ -104,6 +105,13 @@ def serve(
             on_ready(url)
         server = uvicorn.Server(uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=2))
         sys.stdout.flush()
+        # uvicorn shuts down on SIGTERM, then raises it again with the handler found before it: make
+        # that one an interrupt (as Ctrl-C) so the `finally` below still removes the temporary root
+        signal.signal(signal.SIGTERM, _interrupt)
         server.run(sockets=[sock])
     finally:
         store.close_all()
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt

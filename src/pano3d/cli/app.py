@@ -63,15 +63,20 @@ def run(args: argparse.Namespace) -> int:
             "the app and its uploads\n"
         )
 
-    offline_environment()  # before gradio is imported
-    from pano3d.app.server import serve
+    from pano3d.app.sessions import SessionStore
 
     def ready(url: str) -> None:
         sys.stdout.write(f"pano3d app: serving on {url} (Ctrl-C stops it)\n")
         sys.stdout.flush()
 
+    store = SessionStore(config.max_sessions, config.session_ttl_s)
     try:
-        serve(config, choices, on_ready=ready)
+        offline_environment(store.root / "gradio")  # before gradio is imported: its cache in our root
+        from pano3d.app.server import serve
+
+        serve(config, choices, store, on_ready=ready)
     except OSError as exc:
         raise UserError(f"cannot listen on {config.host}:{config.port}: {exc.strerror or exc}") from None
+    finally:
+        store.close_all()
     return 0
