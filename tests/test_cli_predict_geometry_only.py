@@ -30,3 +30,19 @@ def test_backbone_only_folder_predicts_geometry_only(tmp_path, capsys):
     segments = json.loads((tmp_path / "out" / "segments.json").read_text())
     assert segments["segments"] == []
     assert (tmp_path / "out" / "points.ply").is_file() or any((tmp_path / "out").glob("*.ply"))
+
+
+def test_python_api_on_a_backbone_only_folder_keeps_no_segments(tmp_path):
+    import pytest
+
+    import pano3d
+    from pano3d.errors import UserError
+    from pano3d.inference.loading import load_model
+
+    folder = convert_must3r(REPO / "tests" / "fixtures" / "must3r" / "checkpoint.pth", tmp_path / "must3r")
+    model = load_model(folder, "cpu")
+    images = list(np.random.default_rng(1).integers(0, 255, (2, 48, 64, 3), dtype=np.uint8))
+    prediction = pano3d.predict(model, images, resolution=64, precision="fp32")
+    assert prediction.segments == [] and not prediction.instance.any()
+    with pytest.raises(UserError, match="geometry only"):
+        pano3d.predict(model, images, resolution=64, precision="fp32", classes="scannet20")

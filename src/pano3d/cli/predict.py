@@ -157,17 +157,11 @@ def load_model(name: str, device: str):
     return load_any(name, device)
 
 
-def geometry_only_options(model, options, name: str):
-    """A backbone-only folder has no trained segmentation head: --classes is refused, no segments kept."""
-    from dataclasses import replace
-
-    if not getattr(model, "geometry_only", False):
-        return options
-    if options.classes:
-        raise UserError(f"{name} holds only a backbone: it predicts geometry only (no trained segmentation "
-                        "head), so --classes cannot apply; train a Pano3D model from it (docs/training.md)")
-    sys.stderr.write(f"note: {name} holds only a backbone: it predicts geometry only (no segments)\n")
-    return replace(options, postprocess=replace(options.postprocess, object_threshold=1.0))
+def geometry_only_note(model, name: str) -> None:
+    """A backbone-only folder has no trained segmentation head: the library keeps no segments (and
+    refuses --classes); say so."""
+    if getattr(model, "geometry_only", False):
+        sys.stderr.write(f"note: {name} holds only a backbone: it predicts geometry only (no segments)\n")
 
 
 def check_device(device: str) -> None:
@@ -253,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
 
         check_refinable(len(frames.images), options.refine_options)
     model = load_model(args.model, args.device)
-    options = geometry_only_options(model, options, args.model)
+    geometry_only_note(model, args.model)
     from pano3d.export.writer import ExportOptions, write_outputs
 
     export = ExportOptions(
@@ -294,7 +288,7 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
 
     frames = _stream_source(args)
     model = load_model(args.model, args.device)
-    options = geometry_only_options(model, options, args.model)
+    geometry_only_note(model, args.model)
     total = len(frames)  # a video is decoded once to count its frames
     if total == 0:
         raise UserError("no frames to predict on")

@@ -57,12 +57,17 @@ class PredictOptions:
             raise UserError(f"--max-pixels must be between 196 and 50,000,000, got {self.max_pixels}")
 
 
-def postprocess_for(options: PredictOptions, recommended: float | None) -> PostprocessConfig:
+def postprocess_for(
+    options: PredictOptions, recommended: float | None, geometry_only: bool = False
+) -> PostprocessConfig:
     """The post-processing of a run, resolved once: `options.postprocess` with its confidence
     threshold resolved against the model's recommendation (`resolve_min_confidence`; the value is
-    stored on the prediction / in the stream's meta.json) and tiles on `options.device`."""
+    stored on the prediction / in the stream's meta.json) and tiles on `options.device`.
+    geometry_only: the model has no trained segmentation head (a backbone-only folder), so no query
+    is kept (no segments, every pixel unlabelled)."""
     threshold = resolve_min_confidence(options.postprocess.min_confidence, recommended)
-    return replace(options.postprocess, min_confidence=threshold, device=options.device)
+    config = replace(options.postprocess, min_confidence=threshold, device=options.device)
+    return replace(config, object_threshold=1.0) if geometry_only else config
 
 
 @dataclass

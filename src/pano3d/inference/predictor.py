@@ -91,7 +91,9 @@ class Predictor:
         self.options.validate()
         self.runner = runner_for(model, self.options)
         self.model = self.runner.model
-        self.postprocess = postprocess_for(self.options, self.runner.recommended_min_confidence)
+        self.postprocess = postprocess_for(
+            self.options, self.runner.recommended_min_confidence, self.runner.geometry_only
+        )
         self.device = torch.device(self.options.device)
 
     @property

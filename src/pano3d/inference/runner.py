@@ -92,6 +92,7 @@ class Runner:
     text_encoder: str = ""
     text_template: str = "{}"
     recommended_min_confidence: float | None = None
+    geometry_only: bool = False  # a backbone-only folder: no trained segmentation head, no segments
 
     def target_size(self, height: int, width: int) -> tuple[int, int]:
         raise NotImplementedError

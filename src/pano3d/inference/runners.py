@@ -37,6 +37,13 @@ class _Pano3DRunner(Runner):
         self.is_thing = np.asarray(model.thing_classes, bool)
         head = model.config.head
         self.recommended_min_confidence = model.config.min_confidence
+        self.geometry_only = bool(getattr(model, "geometry_only", False))
+        if self.geometry_only and options.classes:
+            raise UserError(
+                "this model holds only a backbone: it predicts geometry only (no trained segmentation head), "
+                "so its classes cannot be swapped (--classes cannot apply); train a Pano3D model from it "
+                "(docs/training.md)"
+            )
         if options.classes:
             self._swap_classes(options.classes)
         self.text_encoder = head.text_encoder or ""

@@ -171,7 +171,7 @@ def predict_stream_to_folder(
     runner = runner_for(model, predict)
     if not runner.streams:
         raise UserError("--stream needs a model with the online backbone (this one is all-to-all)")
-    config = postprocess_for(predict, runner.recommended_min_confidence)
+    config = postprocess_for(predict, runner.recommended_min_confidence, runner.geometry_only)
     out_dir = Path(out_dir)
     check_replaceable_dir(  # before any work
         out_dir,
