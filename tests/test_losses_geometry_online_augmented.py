@@ -16,7 +16,7 @@ from pano3d.data.sample import collate, sample_from_scene
 from pano3d.data.synth.generate import generate_scene
 from pano3d.data.transforms import TransformConfig, apply_transforms
 from pano3d.geometry.transforms import depth_to_local_points, points_in_view_frame, se3_inverse
-from pano3d.inference.predictor import cameras_from_geometry
+from pano3d.inference.chunks import cameras_from_geometry
 from pano3d.losses.config import OnlineGeometryConfig
 from pano3d.losses.geometry_online import online_geometry_loss
 
