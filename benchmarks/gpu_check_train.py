@@ -104,24 +104,14 @@ def run_tiny_ddp(ctx) -> None:
     slow = {**options, "step_sleep_s": 0.05}  # a SIGTERM lands mid-run; no effect on the maths
     start = time.perf_counter()
     # the unbroken run and the one to stop run side by side (independent processes)
-    first = subprocess.Popen(
-        train_command(TINY, [*common, f"run_dir={unbroken}"]),
-        env=_env(),
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
-    process = subprocess.Popen(
-        train_command(TINY, [*common, f"run_dir={stopped}", f"task.options={json.dumps(slow)}"]),
-        env=_env(),
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
+    def launch(overrides: list[str]) -> subprocess.Popen:
+        return subprocess.Popen(
+            train_command(TINY, [*common, *overrides]), env=_env(), cwd=ROOT, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True, start_new_session=True,
+        )  # fmt: skip
+
+    first = launch([f"run_dir={unbroken}"])
+    process = launch([f"run_dir={stopped}", f"task.options={json.dumps(slow)}"])
     deadline = time.time() + max(30.0, ctx.left() / 2)
     while not checkpoint_dirs(stopped) and process.poll() is None and time.time() < deadline:
         time.sleep(0.05)

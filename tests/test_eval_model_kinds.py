@@ -9,7 +9,8 @@ import json
 import pytest
 
 from pano3d.cli.main import main
-from pano3d.model.fingerprint import folder_hash, model_folder_hash
+from pano3d.model.fingerprint import model_folder_hash
+from pano3d.utils.provenance import folder_hash
 
 
 @pytest.fixture(scope="module")

@@ -301,7 +301,8 @@ def test_int8_prediction_is_close_to_fp32(assets):
 
     if not int8_supported():
         pytest.skip("no quantized engine in this torch build")
-    scene = generate_scene(13, frames=5, size=(64, 48))
+    # generator 1: the scene this bound was measured on (generator 2 moved scene 13)
+    scene = generate_scene(13, frames=5, size=(64, 48), version="pano3d-synth-1")
     model = Pano3D.from_pretrained(assets / "online")
     reference = Predictor(model, PredictOptions(resolution=64, precision="fp32")).predict(list(scene.images))
     int8 = Predictor(model, PredictOptions(resolution=64, precision="int8")).predict(list(scene.images))

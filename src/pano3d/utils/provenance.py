@@ -81,13 +81,19 @@ def repo_relative(path: str | Path, root: str | Path | None = None) -> str:
 
 
 def folder_hash(path: str | Path) -> str:
-    """"sha256:<hex>" over every file under `path` (sorted relative names, sizes and bytes): two
-    folders hash equal exactly when they hold the same files with the same contents."""
+    """"sha256:<hex>" over every file under `path` (sorted relative names, sizes and bytes; hidden
+    files and `__pycache__` skipped): two folders hash equal exactly when they hold the same files
+    with the same contents."""
     folder = Path(path)
     if not folder.is_dir():
         raise UserError(f"{folder} is not a folder")
     digest = hashlib.sha256()
-    for file in sorted(p for p in folder.rglob("*") if p.is_file()):
+    files = sorted(
+        (p for p in folder.rglob("*") if p.is_file()
+         and not any(part.startswith(".") or part == "__pycache__" for part in p.relative_to(folder).parts)),
+        key=lambda p: p.relative_to(folder).as_posix(),
+    )  # fmt: skip
+    for file in files:
         name = file.relative_to(folder).as_posix().encode()
         digest.update(len(name).to_bytes(8, "little") + name + file.stat().st_size.to_bytes(8, "little"))
         with file.open("rb") as handle:
