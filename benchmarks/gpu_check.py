@@ -404,7 +404,12 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
     if args.child_stage:
-        return child_main(args)
+        # the result file is complete: leave at once, so that a left-over worker process (a data
+        # loader after a failed step) cannot hold the stage at interpreter exit until its budget ends
+        code = child_main(args)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     if args.packages:
         rows = package_table()
         for row in rows:

@@ -220,6 +220,7 @@ def pregenerate(ctx, data: dict, scenes: int, workers: int) -> dict:
         image_format=pool.image_format,
         mesh=False,
         progress=False,
+        version=pool.generator_version,  # the pool refuses scenes of another generator
     )
     seconds = time.perf_counter() - start
     return {

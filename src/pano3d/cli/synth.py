@@ -37,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--val-scenes", type=int, default=1, help="official layouts: scenes in the val split (default 1)"
     )
+    parser.add_argument(
+        "--generator-version", default=None, metavar="V",
+        help="scene generator: pano3d-synth-2 (default; consecutive frames turn <= 15 degrees) or "
+        "pano3d-synth-1 (the scenes of recipe v2); recorded in every scene's meta.json",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -56,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         layout=args.layout,
         val_scenes=args.val_scenes,
+        **({"version": args.generator_version} if args.generator_version else {}),
     )
     print(f"wrote {len(names)} scene(s) to {args.out}")
     return 0

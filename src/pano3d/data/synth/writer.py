@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from pano3d.data.io import DEPTH_SCALE, write_jpeg, write_matrix_txt, write_ply, write_png
 from pano3d.data.synth import layouts, layouts_scannetpp
-from pano3d.data.synth.generate import SceneData, generate_scene, scene_seed
+from pano3d.data.synth.generate import GENERATOR_VERSION, MAX_TURN_DEG, SceneData, generate_scene, scene_seed
 from pano3d.errors import UserError
 from pano3d.utils.atomic import atomic_dir, check_writable_dir
 
@@ -113,6 +113,7 @@ class _SceneJob:
     mesh: bool
     threads: int | None = None  # render threads per scene (1 when worker processes run in parallel)
     layout: str = "pano3d"
+    version: str = GENERATOR_VERSION
 
 
 def scene_name(index: int) -> str:
@@ -121,7 +122,9 @@ def scene_name(index: int) -> str:
 
 def _generate_one(job: _SceneJob, index: int) -> str:
     name = layouts.scene_name(job.layout, index)
-    scene = generate_scene(scene_seed(job.seed, index), job.frames, job.size, name=name, threads=job.threads)
+    scene = generate_scene(
+        scene_seed(job.seed, index), job.frames, job.size, name=name, threads=job.threads, version=job.version
+    )
     if job.layout != "pano3d":
         write_layout_scene(job.layout, scene, Path(job.out) / name)
         return name
@@ -164,12 +167,14 @@ def generate_dataset(
     progress: bool = True,
     layout: str = "pano3d",
     val_scenes: int = 1,
+    version: str = GENERATOR_VERSION,
 ) -> list[str]:
     """Write `out/scene_0000 .. scene_{scenes-1}`; scene i uses seed `scene_seed(seed, i)`, so the bytes
     do not depend on `workers`. size is (width, height). Returns the scene folder names.
 
     layout: another key of `layouts.LAYOUTS` writes that official ScanNet / ScanNet++ layout instead
-    (JPEG colour, no mesh) with its split files, the last `val_scenes` scenes in the validation split."""
+    (JPEG colour, no mesh) with its split files, the last `val_scenes` scenes in the validation split.
+    version: the scene generator (`generate.MAX_TURN_DEG`; default the newest, recorded in meta.json)."""
     if scenes < 1:
         raise UserError(f"--scenes must be >= 1, got {scenes}")
     if workers < 1:
@@ -180,11 +185,13 @@ def generate_dataset(
         raise UserError(f"--layout {layout!r}: allowed layouts are {', '.join(layouts.LAYOUTS)}")
     if val_scenes < 1:
         raise UserError(f"--val-scenes must be >= 1, got {val_scenes}")
+    if version not in MAX_TURN_DEG:
+        raise UserError(f"--generator-version {version!r}: known versions are {', '.join(MAX_TURN_DEG)}")
     out = Path(out)
     _check_output(out)
     job = _SceneJob(
         str(out), int(seed), int(frames), (int(size[0]), int(size[1])), image_format, bool(mesh),
-        threads=None if workers == 1 else 1, layout=layout,
+        threads=None if workers == 1 else 1, layout=layout, version=version,
     )
     bar = tqdm(total=scenes, desc="scenes", unit="scene", disable=not progress)
     names = []
