@@ -17,6 +17,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from pano3d.errors import UserError
 from support.reliability_support import assert_user_error, run_cli, snapshot
@@ -89,21 +90,24 @@ def test_predictions_npz_with_a_pickled_object_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize("class_set", ["../../../etc/passwd", "/etc/hostname", "C:\\\\x.txt", "classes.txt"])
 def test_meta_json_class_set_must_be_a_built_in_name(tmp_path, class_set):
     """A dataset's meta.json names a class set; a path there could read any file, so only built-ins."""
+    from pano3d.data.reader import SceneFiles
     from pano3d.eval.dataset_io import _class_info
 
     scene = tmp_path / "scene"
-    scene.mkdir()
+    (scene / "depth").mkdir(parents=True)  # a scene folder: SceneFiles lists its frames from depth/
+    Image.fromarray(np.zeros((2, 2), np.uint16)).save(scene / "depth" / "0.png")
     (scene / "classes.txt").write_text("chair\n")
     (scene / "meta.json").write_text(json.dumps({"class_set": class_set}))
     with pytest.raises(UserError, match="not a built-in class set"):
-        _class_info(scene, None)
+        _class_info(SceneFiles(scene), None)
     (scene / "meta.json").write_text(json.dumps({"class_set": "ScanNet20"}))
-    assert len(_class_info(scene, None)[1]) == 20
+    assert len(_class_info(SceneFiles(scene), None)[1]) == 20
 
 
 def test_meta_json_that_is_not_an_object_is_a_user_error(tmp_path):
+    from pano3d.data.reader import SceneFiles
     from pano3d.eval.dataset_io import _class_info
 
     (tmp_path / "meta.json").write_text("[1, 2]")
     with pytest.raises(UserError, match="JSON object"):
-        _class_info(tmp_path, None)
+        _class_info(SceneFiles(tmp_path), None)
