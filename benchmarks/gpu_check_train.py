@@ -64,6 +64,14 @@ def train_command(config: Path, overrides: list[str], resume: bool = False, ddp:
     ]
 
 
+def _launch(command: list[str], stderr: int = subprocess.PIPE) -> subprocess.Popen:
+    """A training process in its own session (so `_stop_group` reaches torchrun's workers), text output."""
+    return subprocess.Popen(
+        command, env=_env(), cwd=ROOT, stdout=subprocess.PIPE, stderr=stderr, text=True,
+        start_new_session=True,
+    )
+
+
 def _stop_group(process: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
     try:
         os.killpg(process.pid, sig)
@@ -104,14 +112,9 @@ def run_tiny_ddp(ctx) -> None:
     slow = {**options, "step_sleep_s": 0.05}  # a SIGTERM lands mid-run; no effect on the maths
     start = time.perf_counter()
     # the unbroken run and the one to stop run side by side (independent processes)
-    def launch(overrides: list[str]) -> subprocess.Popen:
-        return subprocess.Popen(
-            train_command(TINY, [*common, *overrides]), env=_env(), cwd=ROOT, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True, start_new_session=True,
-        )  # fmt: skip
-
-    first = launch([f"run_dir={unbroken}"])
-    process = launch([f"run_dir={stopped}", f"task.options={json.dumps(slow)}"])
+    first = _launch(train_command(TINY, [*common, f"run_dir={unbroken}"]))
+    slow_options = f"task.options={json.dumps(slow)}"
+    process = _launch(train_command(TINY, [*common, f"run_dir={stopped}", slow_options]))
     deadline = time.time() + max(30.0, ctx.left() / 2)
     while not checkpoint_dirs(stopped) and process.poll() is None and time.time() < deadline:
         time.sleep(0.05)
@@ -150,15 +153,7 @@ def run_tiny_ddp(ctx) -> None:
         "stopped mid-run with a checkpoint",
         stopped_at is not None and stopped_at < 50 and not (stopped / "model.safetensors").exists(),
     )
-    resumed = subprocess.Popen(
-        train_command(TINY, [*common, f"run_dir={stopped}"], resume=True),
-        env=_env(),
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
+    resumed = _launch(train_command(TINY, [*common, f"run_dir={stopped}"], resume=True))
     resumed_err = _finish(resumed, max(10.0, ctx.left() - 5))  # killed (rc -9) when out of time
     ctx.record({"resumed": {"returncode": resumed.returncode, "stderr_tail": resumed_err[-1500:]}})
     if resumed.returncode == 0 and first.returncode == 0:
@@ -464,15 +459,7 @@ def run_recipe(ctx) -> None:
     margin = 10.0 if quick else 75.0  # export and split after the stop
     # one process without DDP: under DDP the v2 recipe stops at its first step (its depth read-out
     # gets no gradient with dense_aux.depth_weight 0; benchmarks/README.md)
-    process = subprocess.Popen(
-        train_command(config, overrides, ddp=False),
-        env=_env(),
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    process = _launch(train_command(config, overrides, ddp=False), stderr=subprocess.STDOUT)
     while process.poll() is None and ctx.left() > margin:
         time.sleep(0.5)
     stopped_by_time = process.poll() is None

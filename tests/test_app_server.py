@@ -16,7 +16,6 @@ import zipfile
 import pytest
 
 from support.app_support import (
-    CHROMIUM,
     CHROMIUM_ARGS,
     AppServer,
     browser_or_skip,
@@ -24,6 +23,7 @@ from support.app_support import (
     write_bad_inputs,
     write_photos,
 )
+from support.browser_check import CHROMIUM
 
 pytestmark = [pytest.mark.chromium, pytest.mark.slow]
 

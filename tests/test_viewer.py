@@ -1,13 +1,11 @@
-import importlib.util
-import os
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pano3d.export.html_viewer import QueryRelevance, script_json, viewer_html
 from pano3d.export.pointcloud import point_cloud
+from support.browser_check import require_browser
 from support.export_support import make_prediction
 
 EVIL_CLASS = "<script>alert(1)</script>"
@@ -40,15 +38,7 @@ def test_script_json_has_no_markup_characters():
 
 def _chromium_or_skip():
     """A started headless Chromium; skips when it (or websocket-client) is missing, except under CI."""
-    missing = None
-    if not Path("/usr/bin/chromium").exists():
-        missing = "/usr/bin/chromium not installed (apt-get install chromium)"
-    elif importlib.util.find_spec("websocket") is None:
-        missing = "websocket-client not installed (pip install websocket-client)"
-    if missing:
-        if os.environ.get("CI"):
-            pytest.fail(f"{missing}; CI must provide it for the viewer test")
-        pytest.skip(f"{missing} - the viewer is not tested in a browser")
+    require_browser({"websocket": "pip install websocket-client"}, "viewer")
     from support.chromium_support import Chromium
 
     return Chromium()

@@ -7,7 +7,6 @@ test's folder (so its session folders can be watched).
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
@@ -16,10 +15,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from PIL import Image
 
-CHROMIUM = "/usr/bin/chromium"
+from support.browser_check import require_browser
+
 CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-gpu"]
 
 _GUARD = """
@@ -48,17 +47,9 @@ socket.socket.connect, socket.socket.connect_ex = connect, connect_ex
 
 def browser_or_skip():
     """Playwright's sync API; skips when Chromium, playwright or gradio is missing, except under CI."""
-    missing = None
-    if not Path(CHROMIUM).exists():
-        missing = f"{CHROMIUM} not installed (apt-get install chromium)"
-    elif importlib.util.find_spec("playwright") is None:
-        missing = "playwright not installed (pip install -e '.[dev]')"
-    elif importlib.util.find_spec("gradio") is None:
-        missing = "gradio not installed (pip install -e '.[app]')"
-    if missing:
-        if os.environ.get("CI"):
-            pytest.fail(f"{missing}; CI must provide it for the app test")
-        pytest.skip(f"{missing} - the app is not tested in a browser")
+    require_browser(
+        {"playwright": "pip install -e '.[dev]'", "gradio": "pip install -e '.[app]'"}, "app"
+    )
     from playwright.sync_api import sync_playwright
 
     return sync_playwright

@@ -16,7 +16,8 @@ from pathlib import Path
 import websocket
 from PIL import Image
 
-CHROMIUM = "/usr/bin/chromium"
+from support.browser_check import CHROMIUM
+
 FLAGS = [
     "--headless",
     "--no-sandbox",
