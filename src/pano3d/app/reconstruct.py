@@ -134,7 +134,7 @@ def reconstruct(
     options.validate()
     report(0.2, f"predicting {len(frames)} frames")
     prediction = predict_frames(model, frames, options)
-    kept = int((prediction.confidence >= prediction.min_confidence).sum())
+    kept = int(prediction.kept().sum())  # the one kept-point rule of the exports
     if kept == 0:  # the app has no confidence setting: say what to try instead
         raise UserError(
             f"the model is confident about no point of these {len(frames)} frames (threshold "
