@@ -1,4 +1,4 @@
-# PROPOSED default-model recipe v3, phase B (issue 27 item 3): NOT TRAINED YET.
+# Default-model recipe v3, phase B (issue 27 items 3 and 5): multi-view geometry on hybrid tokens.
 # What changes against configs/synth_v2/phase_b_geometry.yaml, and the measurement behind each
 # (docs/results.md, "Why the cameras collapse"):
 # * The v2 phase-B model's global pointmaps are exactly as far from the GT as its local pointmaps
@@ -17,12 +17,14 @@
 # * Gate every 500 steps, before phase C, on held-out scenes (training/overfit.py --steps 0
 #   --init <export>): RRA@15 clearly above the identity baseline it prints, and the global error
 #   below `global_error_if_global_were_local`. v2 would have failed it.
-# Not here (needs code first): features that know correspondences in the encoder tokens (issue 27
-# item 5: XFeat / ALIKED, the EfficientNet branch in the encoder), probed with a frozen-feature
-# relative-pose probe before training.
+# * Hybrid encoder tokens (backbone_config.image_tokens): the frozen ImageNet EfficientNet-Lite0's
+#   features added to the encoder tokens through a zero-initialised projection. The relative-pose
+#   probe (training/probe_pose.py, docs/results.md "Which features know correspondences") finds 58 %
+#   correct mutual-NN cell matches with them on held-out pairs against 27 % for the encoder's own tokens
+#   (probe RRA@15 72 % vs 41 %); XFeat's dense descriptors reach 38 % (60 %) at this resolution.
 #   pano3d train configs/synth_v3/phase_b_geometry.yaml      (--resume continues exactly)
 run_dir: runs/synth_v3_phase_b
-steps: 1500
+steps: 4000
 seed: 1
 device: auto
 precision: fp32
@@ -36,6 +38,7 @@ task:
     model: small
     init_from: training/synth_v2/phase_a
     model_overrides:
+      backbone_config: {image_tokens: efficientnet_lite0}
       freeze_encoder: false
       head: {stem_channels: 32, dense_aux: true}
     losses:
@@ -48,11 +51,11 @@ task:
       seed: 10000019
       frames: 16
       size: [224, 168]
-      initial_scenes: 1500
-      scenes_per_item: 0.125
+      initial_scenes: 256         # rendered where first drawn (about 4 s each, in the loader worker)
+      scenes_per_item: 0.0625
       window: 4096
     val_data: {root: data/synth_val_v3, scenes: 4, frames: 16, size: [192, 144], seed: 1000003}
-    sampler: {num_frames: 4, subsample: 1, min_stride: 1, max_stride: 4, stride_ramp_items: 3000}
+    sampler: {num_frames: 4, subsample: 1, min_stride: 1, max_stride: 4, stride_ramp_items: 6000}
     transform:
       size: [192, 144]
       crop: random

@@ -127,6 +127,9 @@ class Pano3D(nn.Module):
             p.requires_grad_(encoder)
         for p in self.head.parameters():
             p.requires_grad_(head)
+        image_tokens = getattr(self.backbone, "image_tokens", None)
+        if image_tokens is not None:
+            image_tokens.net.requires_grad_(False)  # the hybrid tokens' CNN stays frozen
 
     # ----------------------------------------------------------------- forward passes
     def segment(

@@ -207,6 +207,7 @@ class Pano3DTask:
         self._class_names: list[str] | None = None
         self._thing: list[bool] | None = None
         self._evaluating = False  # evaluation steps make no collective (losses stay rank-local)
+        self._image_tokens_loaded = False  # set by _initial_model: the init_from folder had them
 
     # ------------------------------------------------------------------ model
     def model_config(self) -> Pano3DConfig:
@@ -234,6 +235,9 @@ class Pano3DTask:
             for module in model.modules():
                 if isinstance(module, LinearPointmapHead):
                     module.reset_confidence()
+        image_tokens = getattr(model.backbone, "image_tokens", None)
+        if image_tokens is not None and not self._image_tokens_loaded:
+            image_tokens.load_imagenet()
         branch_loaded = any(k.startswith("image_features.") for k in head_loaded)
         if model.head.image_features is not None and not branch_loaded:
             model.head.image_features.load_imagenet()
@@ -259,14 +263,19 @@ class Pano3DTask:
         equals the requested one, else per `init_head` (none, or those that match)."""
         source = Pano3D.from_pretrained(self.config.init_from, head=cfg.head)
         self._check_init_backbone(source.config, cfg)
+        self._image_tokens_loaded = bool(source.config.backbone_config.get("image_tokens"))
         wanted = dataclasses.replace(
-            source.config, head=cfg.head, freeze_encoder=cfg.freeze_encoder, freeze_decoder=cfg.freeze_decoder
+            source.config,
+            backbone_config=_with_added_modules(source.config.backbone_config, cfg.backbone_config),
+            head=cfg.head,
+            freeze_encoder=cfg.freeze_encoder,
+            freeze_decoder=cfg.freeze_decoder,
         )
-        if source.config.head == cfg.head:
+        if source.config.head == cfg.head and source.config.backbone_config == wanted.backbone_config:
             source.config = wanted
             return source, set(source.head.state_dict())
         model = Pano3D(wanted)
-        model.backbone.load_state_dict(source.backbone.state_dict())
+        _load_backbone_adding(model.backbone, source.backbone.state_dict())
         kept: set[str] = set()
         if self.config.init_head == "matching":
             target, available = model.head.state_dict(), source.head.state_dict()
@@ -477,6 +486,25 @@ class Pano3DTask:
         if folder.suffix == ".safetensors":
             folder = folder.with_suffix("")
         return inner.save_pretrained(folder, dtype=dtype, provenance=provenance)
+
+
+# backbone config keys that add modules to a backbone: a run may switch them on over an
+# `init_from` folder that lacks them (its other backbone sizes are the folder's)
+_ADDED_MODULE_KEYS = ("image_tokens",)
+
+
+def _with_added_modules(folder: dict[str, Any], requested: dict[str, Any]) -> dict[str, Any]:
+    """The folder's backbone config, with the module-adding keys the run switches on."""
+    added = {k: requested[k] for k in _ADDED_MODULE_KEYS if requested.get(k) and not folder.get(k)}
+    return {**folder, **added}
+
+
+def _load_backbone_adding(backbone: nn.Module, state: dict[str, torch.Tensor]) -> None:
+    """Load a folder's backbone weights; only the modules of `_ADDED_MODULE_KEYS` may be missing."""
+    missing, unexpected = backbone.load_state_dict(state, strict=False)
+    wrong = [k for k in missing if k.split(".")[0] not in _ADDED_MODULE_KEYS] + list(unexpected)
+    if wrong:
+        raise UserError(f"task.options.init_from: backbone weights do not fit the model ({wrong[:3]} ...)")
 
 
 _KIND_NAMES = {"online": "n online (MUSt3R)", "all_to_all": "n all-to-all (Pi3)"}

@@ -49,6 +49,7 @@ class OnlineBackboneConfig:
     pointmap_activation: PointmapActivation = "norm_exp"
     rope_base: float = 100.0
     rope_f0: float = 1.0
+    image_tokens: str = ""
 
     @property
     def head_output_dim(self) -> int:
@@ -93,6 +94,11 @@ class OnlineBackboneConfig:
             )
         if self.mlp_ratio <= 0:
             raise UserError(f"config key 'mlp_ratio' must be positive, got {self.mlp_ratio}")
+        if self.image_tokens not in ("", "efficientnet_lite0"):
+            raise UserError(
+                "config key 'image_tokens' must be '' (off) or 'efficientnet_lite0', "
+                f"got {self.image_tokens!r}"
+            )
 
 
 _PRESETS: dict[str, dict] = {

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from pano3d.backbones.base import EncoderOutput, GeometryOutput
+from pano3d.backbones.image_tokens import ImageTokens
 from pano3d.backbones.io import load_backbone_folder, load_state_strict, save_backbone_folder
 from pano3d.backbones.online.config import OnlineBackboneConfig
 from pano3d.backbones.online.decoder import DecoderGroup, DecoderOutput, MemoryDecoder
@@ -61,6 +62,8 @@ class OnlineBackbone(nn.Module):
             feedback=config.feedback,
             memory_mode=config.memory_mode,
         )
+        # hybrid encoder tokens (off by default; pano3d.backbones.image_tokens says why)
+        self.image_tokens = ImageTokens(config.enc_embed_dim) if config.image_tokens else None
 
     @property
     def patch_size(self) -> int:
@@ -82,8 +85,11 @@ class OnlineBackbone(nn.Module):
         if images.dim() != 5 or images.shape[2] != 3:
             raise ValueError(f"images must be (B, N, 3, H, W), got {tuple(images.shape)}")
         B, N, _, H, W = images.shape
-        tokens, pos = in_frame_streams(self.encoder, images.reshape(B * N, 3, H, W))
+        flat = images.reshape(B * N, 3, H, W)
+        tokens, pos = in_frame_streams(self.encoder, flat)
         p = self.patch_size
+        if self.image_tokens is not None:
+            tokens = tokens + self.image_tokens((flat + 1.0) * 0.5, (H // p, W // p)).to(tokens.dtype)
         return EncoderOutput(
             tokens=tokens.reshape(B, N, *tokens.shape[1:]),
             pos=pos.reshape(B, N, *pos.shape[1:]),
