@@ -78,7 +78,9 @@ def test_folder_round_trip_keeps_the_outputs(tmp_path):
     loaded = Pano3D.from_pretrained(model.save_pretrained(tmp_path / "m")).eval()
     images = _images(2)
     with torch.no_grad():
-        torch.testing.assert_close(loaded.update(images)[1].geometry.points, model.update(images)[1].geometry.points)
+        torch.testing.assert_close(
+            loaded.update(images)[1].geometry.points, model.update(images)[1].geometry.points
+        )
 
 
 def test_unknown_image_token_backbone_is_a_user_error():
@@ -115,4 +117,6 @@ def test_a_run_switches_them_on_over_a_folder_without_them(tmp_path):
 def test_imagenet_load_gives_the_package_weights():
     tokens = ImageTokens(16)
     tokens.load_imagenet()
-    torch.testing.assert_close(tokens.net.state_dict(), efficientnet_lite.imagenet_lite0_state_dict(), rtol=0, atol=0)
+    torch.testing.assert_close(
+        tokens.net.state_dict(), efficientnet_lite.imagenet_lite0_state_dict(), rtol=0, atol=0
+    )

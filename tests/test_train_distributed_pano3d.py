@@ -85,3 +85,19 @@ def test_two_processes_train_evaluate_resume_and_export_both_backbones(tmp_path)
         assert expected.keys() == got.keys()
         for name in expected:  # the resumed 2-process run is the uninterrupted one, bit for bit
             assert torch.equal(got[name], expected[name]), (model, name)
+
+
+@pytest.mark.slow
+def test_two_processes_train_a_head_whose_depth_read_out_has_no_loss(tmp_path):
+    # recipe v2 phase C: dense read-outs on, depth weight 0; DDP stopped at the first step
+    # ("parameters that were not used in producing loss") before those read-outs were frozen
+    generate_dataset(tmp_path / "train", scenes=1, frames=6, size=(32, 32), seed=5, progress=False)
+    generate_dataset(tmp_path / "val", scenes=1, frames=6, size=(32, 32), seed=6, progress=False)
+    config = _config(tmp_path, "dense_aux", "tiny", 2)
+    options = config["task"]["options"]
+    options["model_overrides"] = {"head": {"dense_aux": True}}
+    options["losses"]["dense_aux"] = {"class_weight": 0.5, "embed_weight": 0.5, "depth_weight": 0.0}
+    run_ranks([(config, False)], world_size=2, timeout=300)
+    records = read_log(tmp_path / "dense_aux" / "log.jsonl")
+    assert [r["step"] for r in records if r["kind"] == "train"] == [1, 2]
+    assert (tmp_path / "dense_aux" / "model" / "model.safetensors").is_file()

@@ -197,3 +197,19 @@ def test_init_from_refuses_another_backbone_kind_unless_told_and_says_what_it_ta
     assert "patch 14" in line and "the preset 'tiny' has enc" in line
     with pytest.raises(UserError, match=r"transform.size \[30, 28\]: .* patch size 14 \(e.g. \[28, 28\]\)"):
         task(model="tiny_all_to_all", transform={"size": [30, 28]}).build_model()
+
+
+def test_dense_read_outs_without_a_loss_weight_are_frozen():
+    from pano3d.config import from_dict
+    from pano3d.train.pano3d_task import Pano3DTask, Pano3DTaskConfig
+
+    options = {"model": "tiny", "text_encoder": "hash:32", "model_overrides": {"head": {"dense_aux": True}}}
+    for weights, frozen in (
+        ({"class_weight": 1.0, "embed_weight": 1.0, "depth_weight": 0.0}, {"depth_projection"}),
+        ({"class_weight": 0.0, "embed_weight": 1.0, "depth_weight": 1.0}, {"text_projection", "logit_scale"}),
+        ({"class_weight": 1.0, "embed_weight": 1.0, "depth_weight": 1.0}, set()),
+    ):
+        config = from_dict(Pano3DTaskConfig, {**options, "losses": {"dense_aux": weights}})
+        head = Pano3DTask(config).build_model().model.head.dense_aux
+        got = {name.split(".")[0] for name, p in head.named_parameters() if not p.requires_grad}
+        assert got == frozen, weights

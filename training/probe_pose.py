@@ -75,7 +75,9 @@ def kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return u @ np.diag([1.0, 1.0, d]) @ vt
 
 
-def ransac_rotation(a: np.ndarray, b: np.ndarray, threshold: float, rng: np.random.Generator) -> np.ndarray | None:
+def ransac_rotation(
+    a: np.ndarray, b: np.ndarray, threshold: float, rng: np.random.Generator
+) -> np.ndarray | None:
     """Relative rotation from 3D-3D pairs (n, 3) by RANSAC over rigid fits; None under 3 pairs."""
     if len(a) < 3:
         return None
@@ -106,7 +108,9 @@ def cell_points(depth: np.ndarray, k: np.ndarray, grid: tuple[int, int]) -> np.n
     return np.stack([x, y, z], -1).reshape(-1, 3)
 
 
-def project_cells(points: np.ndarray, k: np.ndarray, shape: tuple[int, int], grid: tuple[int, int]) -> np.ndarray:
+def project_cells(
+    points: np.ndarray, k: np.ndarray, shape: tuple[int, int], grid: tuple[int, int]
+) -> np.ndarray:
     """Camera-frame points (n, 3) -> their grid cell (row * w + col), -1 outside or behind."""
     h, w = grid
     H, W = shape
@@ -141,22 +145,33 @@ def probe_scene(folder: Path, features: Callable, every: int, rng: np.random.Gen
         for j in range(i + 1, len(reads)):
             ri, rj = reads[i], reads[j]
             rel = np.linalg.inv(rj["pose"]) @ ri["pose"]  # camera i -> camera j
-            pi, pj = cell_points(ri["depth"], ri["intrinsics"], grid), cell_points(rj["depth"], rj["intrinsics"], grid)
-            landing = project_cells(pi @ rel[:3, :3].T + rel[:3, 3], rj["intrinsics"], rj["depth"].shape, grid)
+            pi, pj = (
+                cell_points(ri["depth"], ri["intrinsics"], grid),
+                cell_points(rj["depth"], rj["intrinsics"], grid),
+            )
+            landing = project_cells(
+                pi @ rel[:3, :3].T + rel[:3, 3], rj["intrinsics"], rj["depth"].shape, grid
+            )
             a, b = mutual_nn(maps[i], maps[j])
             w = grid[1]
-            near = (np.abs(landing[a] // w - b // w) <= 1) & (np.abs(landing[a] % w - b % w) <= 1) & (landing[a] >= 0)
+            near = (
+                (np.abs(landing[a] // w - b // w) <= 1)
+                & (np.abs(landing[a] % w - b % w) <= 1)
+                & (landing[a] >= 0)
+            )
             valid = np.isfinite(pi[a]).all(1) & np.isfinite(pj[b]).all(1)
             threshold = 0.05 * float(np.nanmedian(pi[:, 2]))
             r = ransac_rotation(pi[a][valid], pj[b][valid], threshold, rng)
             error = 180.0 if r is None else float(rotation_angle_deg(r.T @ rel[:3, :3]))
-            rows.append({
-                "rotation": float(rotation_angle_deg(rel[:3, :3])),
-                "overlap": float((landing >= 0).mean()),
-                "correct": float(near.mean()) if len(a) else 0.0,
-                "matches": len(a),
-                "error": error,
-            })
+            rows.append(
+                {
+                    "rotation": float(rotation_angle_deg(rel[:3, :3])),
+                    "overlap": float((landing >= 0).mean()),
+                    "correct": float(near.mean()) if len(a) else 0.0,
+                    "matches": len(a),
+                    "error": error,
+                }
+            )
     return rows
 
 
@@ -179,7 +194,9 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--scenes", required=True, help="a folder of scene folders (pano3d synth)")
     parser.add_argument("--features", nargs="+", default=["encoder", "imagenet", "xfeat"])
     parser.add_argument("--model", default="pano3d-synth-small", help="for --features encoder")

@@ -55,6 +55,7 @@ from pano3d.losses import (
     two_phase_geometry_batch,
     two_phase_targets,
 )
+from pano3d.losses.dense_aux import DenseAuxLossConfig
 from pano3d.model import Pano3D
 from pano3d.model.config import Pano3DConfig, pano3d_preset
 from pano3d.model.io import resolve_model_path
@@ -255,6 +256,8 @@ class Pano3DTask:
             if model.head.dense_aux is None:
                 raise UserError("task stage 'dense' needs model_overrides.head.dense_aux: true")
             model.head.decoder.requires_grad_(False)  # not run in this stage
+        if model.head.dense_aux is not None:
+            _freeze_unweighted_read_outs(model.head.dense_aux, self.config.losses.dense_aux)
         return TwoPhaseModel(model, self.config.stage, self.config.dense_encoder_only)
 
     def _initial_model(self, cfg: Pano3DConfig) -> tuple[Pano3D, set[str]]:
@@ -486,6 +489,21 @@ class Pano3DTask:
         if folder.suffix == ".safetensors":
             folder = folder.with_suffix("")
         return inner.save_pretrained(folder, dtype=dtype, provenance=provenance)
+
+
+def _freeze_unweighted_read_outs(head: nn.Module, weights: DenseAuxLossConfig) -> None:
+    """A dense read-out whose loss weight is 0 gets no gradient: freeze it. DDP needs this (it waits
+    for a gradient of every trainable parameter; `find_unused_parameters` cannot help, the read-out's
+    output is in the graph, only the loss leaves it out), and the optimiser keeps no state for it."""
+    read_outs = (
+        (weights.class_weight, (head.text_projection, head.logit_scale)),
+        (weights.embed_weight, (head.instance_projection,)),
+        (weights.depth_weight, (head.depth_projection,)),
+    )
+    for weight, parts in read_outs:
+        if not weight:
+            for part in parts:
+                part.requires_grad_(False)
 
 
 # backbone config keys that add modules to a backbone: a run may switch them on over an
