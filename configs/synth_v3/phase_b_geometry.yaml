@@ -19,9 +19,9 @@
 #   below `global_error_if_global_were_local`. v2 would have failed it.
 # * Hybrid encoder tokens (backbone_config.image_tokens): the frozen ImageNet EfficientNet-Lite0's
 #   features added to the encoder tokens through a zero-initialised projection. The relative-pose
-#   probe (training/probe_pose.py, docs/results.md "Which features know correspondences") finds 58 %
-#   correct mutual-NN cell matches with them on held-out pairs against 27 % for the encoder's own tokens
-#   (probe RRA@15 72 % vs 41 %); XFeat's dense descriptors reach 38 % (60 %) at this resolution.
+#   probe (training/probe_pose.py, docs/results.md "Which features know correspondences") finds 61 %
+#   correct mutual-NN cell matches with them on held-out pairs against 13 % for the encoder's own tokens
+#   (probe RRA@15 76 % vs 34 %); XFeat's dense descriptors reach 34 % (59 %) at this resolution.
 #   pano3d train configs/synth_v3/phase_b_geometry.yaml      (--resume continues exactly)
 run_dir: runs/synth_v3_phase_b
 steps: 4000

@@ -2,9 +2,9 @@
 
 Not in the paper (off by default, `OnlineBackboneConfig.image_tokens = ""`). Why it exists is
 measured in docs/results.md ("Which features know correspondences"): on held-out procedural
-scene pairs, mutual nearest neighbours of the frozen EfficientNet-Lite0 maps are correct for 58 %
-of the cells (relative-pose probe RRA@15 72 %), the shipped model's own encoder tokens for 27 %
-(41 %). A geometry decoder can only register views whose tokens can be matched; a CPU-trained
+scene pairs (the camera-protocol set), mutual nearest neighbours of the frozen EfficientNet-Lite0
+maps are correct for 61 % of the cells (relative-pose probe RRA@15 76 %), the shipped model's own
+encoder tokens for 13 % (34 %). A geometry decoder can only register views whose tokens can be matched; a CPU-trained
 encoder never learned that (MUSt3R starts from CroCo cross-view pretraining). DPT-Hybrid feeds a
 CNN's features to its ViT the same way; PanSt3R adds frozen DINOv2 features to MUSt3R's.
 
