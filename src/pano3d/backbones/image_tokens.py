@@ -4,9 +4,10 @@ Not in the paper (off by default, `OnlineBackboneConfig.image_tokens = ""`). Why
 measured in docs/results.md ("Which features know correspondences"): on held-out procedural
 scene pairs (the camera-protocol set), mutual nearest neighbours of the frozen EfficientNet-Lite0
 maps are correct for 61 % of the cells (relative-pose probe RRA@15 76 %), the shipped model's own
-encoder tokens for 13 % (34 %). A geometry decoder can only register views whose tokens can be matched; a CPU-trained
-encoder never learned that (MUSt3R starts from CroCo cross-view pretraining). DPT-Hybrid feeds a
-CNN's features to its ViT the same way; PanSt3R adds frozen DINOv2 features to MUSt3R's.
+encoder tokens for 13 % (34 %). A geometry decoder can only register views whose tokens can be
+matched; a CPU-trained encoder never learned that (MUSt3R starts from CroCo cross-view
+pretraining). DPT-Hybrid feeds a CNN's features to its ViT the same way; PanSt3R adds frozen
+DINOv2 features to MUSt3R's.
 
     E_i' = E_i + W [c16 ; up(c32) ; pool(c8)]        (W starts at zero: E_i' = E_i at init)
 
