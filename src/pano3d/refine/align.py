@@ -1,9 +1,11 @@
 """Register a refined sparse scene to the model's frame and scale: robust Sim(3) onto its depth.
 
 Each observation of a triangulated track pairs the track's point (refined frame) with the model's
-3D point at that pixel (the model's depth lifted by its camera). Umeyama's Sim(3) is fitted, the
-pairs with a residual above 3x the median dropped, and refitted (`iterations` times), so a few
-wrong matches or depth edges do not pull it. The refined cameras and points are mapped by it; the
+3D point at that pixel (the model's depth lifted by its camera). Umeyama's Sim(3) is fitted
+(first on the pairs within 5x the median distance of both point sets' medians: one low-parallax
+point near infinity would otherwise shrink Umeyama's scale to ~0), the pairs with a residual above
+3x the median dropped, and refitted (`iterations` times), so a few wrong matches or depth edges do
+not pull it. The refined cameras and points are mapped by it; the
 frames left unregistered keep the model's pose, which is in that same frame.
 """
 
@@ -36,7 +38,8 @@ def fit_to_model(scene: SparseScene, points: np.ndarray, valid: np.ndarray, iter
     target, ok = model_points_at(points, valid, t.frame, t.xy)
     ok &= np.isfinite(xyz).all(axis=1) & scene.registered[t.frame]
     source, target = xyz[ok], target[ok]
-    sim = umeyama_alignment(source, target)
+    near = near_median(source) & near_median(target)
+    sim = umeyama_alignment(*((source[near], target[near]) if near.sum() >= 3 else (source, target)))
     for _ in range(iterations):
         if sim.degenerate:
             break
@@ -46,6 +49,12 @@ def fit_to_model(scene: SparseScene, points: np.ndarray, valid: np.ndarray, iter
             break
         sim = umeyama_alignment(source[keep], target[keep])
     return sim
+
+
+def near_median(xyz: np.ndarray, factor: float = 5.0) -> np.ndarray:
+    """(M,) bool: points (M, 3) within `factor` x the median distance of their median point."""
+    dist = np.linalg.norm(xyz - np.median(xyz, axis=0), axis=1) if len(xyz) else np.zeros(0)
+    return dist <= factor * (np.median(dist) if len(dist) else 0.0) + 1e-12
 
 
 def apply_sim3(scene: SparseScene, sim: Sim3, model_poses: np.ndarray) -> SparseScene:
