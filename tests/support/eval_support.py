@@ -5,7 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import torch
+
 from pano3d.cli.main import main
+from pano3d.model import Pano3D
+from pano3d.model.config import pano3d_preset
 
 
 def eval_model_on_synth(model: str | Path, root: Path, size: str, frames: int = 4) -> tuple[dict, Path]:
@@ -24,3 +28,13 @@ def eval_model_on_synth(model: str | Path, root: Path, size: str, frames: int = 
     assert ran["model_hash"].startswith("sha256:") and ran["precision_requested"] == "fp32"
     assert report["run"]["cpu_flags"] is not None
     return report, data
+
+
+def tiny_model_and_scene(root: Path, frames: int, size: str) -> tuple[Path, Path]:
+    """A random-weight tiny Pano3D (seed 0) saved under root/model and one procedural scene of
+    `frames` frames at `size` under root/data -> (model folder, data folder)."""
+    torch.manual_seed(0)
+    model = Pano3D(pano3d_preset("tiny")).save_pretrained(root / "model")
+    synth = ["synth", str(root / "data"), "--scenes", "1", "--frames", str(frames), "--size", size, "--quiet"]
+    assert main(synth) == 0
+    return Path(model), root / "data"

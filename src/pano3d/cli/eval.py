@@ -4,6 +4,7 @@
                 [--oracle cameras|depth|geometry] [--shard I/N] [--classes NAME|FILE]
                 [--frames all|linspace|uniform200_first20]
                 [--device D] [--precision fp32|bf16|int8|auto] [--resolution R] [--max-pixels P] [--crop]
+                [--refine [--refine-matcher sift|xfeat|auto]]
     pano3d eval --merge SHARD.json [SHARD.json ...] -o OUT.json
     pano3d eval scannet-instance --gt DIR --pred DIR [--class-agnostic] [--classes scannet200] [-o FILE.json]
     pano3d eval scannet-semantic --gt DIR --pred DIR [--classes scannet200] [-o FILE.json]
@@ -87,15 +88,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_model_run_arguments(parser: argparse.ArgumentParser) -> None:
-    """--device, --precision (default fp32) and the resolution options, as `pano3d predict` has them."""
-    from pano3d.cli.predict import add_resolution_arguments, add_runtime_arguments
+    """--device, --precision (default fp32), the resolution options and --refine, as `pano3d
+    predict` has them."""
+    from pano3d.cli.predict import add_refine_arguments, add_resolution_arguments, add_runtime_arguments
 
     add_runtime_arguments(parser, precision_default="fp32")
     add_resolution_arguments(parser)
+    add_refine_arguments(parser)
 
 
 _MODEL_ONLY = {"device": "--device", "precision": "--precision", "resolution": "--resolution",
-               "max_pixels": "--max-pixels", "crop": "--crop"}  # fmt: skip
+               "max_pixels": "--max-pixels", "crop": "--crop", "refine": "--refine",
+               "refine_matcher": "--refine-matcher"}  # fmt: skip
 
 
 def _refuse_model_options(args: argparse.Namespace) -> None:
@@ -109,13 +113,19 @@ def _refuse_model_options(args: argparse.Namespace) -> None:
 
 
 def _model_predictions(args: argparse.Namespace):
-    from pano3d.cli.predict import check_device, runtime_options
+    from pano3d.cli.predict import check_device, refine_options, runtime_options
     from pano3d.eval.run import ModelPredictions
     from pano3d.inference.predictor import PredictOptions
 
     check_device(args.device)
-    options = PredictOptions(progress=False, **runtime_options(args))
+    options = PredictOptions(
+        progress=False, **runtime_options(args), refine=args.refine, refine_options=refine_options(args)
+    )
     options.validate()
+    if args.refine:
+        from pano3d.refine import check_refinable
+
+        check_refinable(2, options.refine_options)  # an uninstalled matcher: before the model loads
     return ModelPredictions(args.model, options)
 
 

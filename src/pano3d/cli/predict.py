@@ -102,6 +102,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="replace an earlier output even if it holds files pano3d did not write (query/, notes)",
     )
+    add_refine_arguments(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def add_refine_arguments(parser: argparse.ArgumentParser) -> None:
+    """--refine and --refine-matcher (`refine_options` reads them), for predict and eval --model."""
     parser.add_argument(
         "--refine",
         action="store_true",
@@ -113,7 +119,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="sift",
         help="--refine's matcher: COLMAP's SIFT (default) or XFeat + LighterGlue (pano3d[refine])",
     )
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def build_options(args: argparse.Namespace):
@@ -142,6 +147,7 @@ def build_options(args: argparse.Namespace):
 
 
 def refine_options(args: argparse.Namespace):
+    """The `RefineOptions` of `add_refine_arguments`, or None without --refine."""
     if not args.refine:
         return None
     from pano3d.refine import RefineOptions

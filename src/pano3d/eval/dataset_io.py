@@ -20,11 +20,13 @@ optional except what a protocol needs): `semantic` (N, h, w) class index into `c
 (K, N, h', w') or `query_mask_probs`, `query_scores` (K,), `query_class_logits` (K, C + 1) or
 `query_classes` (K,) indices, `points` (N, h, w, 3), `confidence` (N, h, w), `depth` (N, h, w) or
 `camera_poses` (N, 4, 4) c2w to derive it from `points`, `frame_names` (N,) or `frame_indices` (N,) into the
-GT frames. Without `class_names`, class values are GT class ids. Loaded with allow_pickle=False.
+GT frames, `refinement_json` (what `predict --refine` did; recorded in the report). Without
+`class_names`, class values are GT class ids. Loaded with allow_pickle=False.
 """
 
 from __future__ import annotations
 
+import json
 import zipfile
 from pathlib import Path
 
@@ -197,10 +199,23 @@ def prediction_from_arrays(
     for key in ("points", "confidence", "depth", "camera_poses", "intrinsics"):
         if key in arrays:
             setattr(pred, key, np.asarray(arrays[key], np.float64))
+    if "refinement_json" in arrays:
+        pred.refinement = _refinement(arrays["refinement_json"], source)
     if pred.depth is None and pred.points is not None and "camera_poses" in arrays:
         w2c = np.linalg.inv(np.asarray(arrays["camera_poses"], np.float64))
         pred.depth = np.einsum("nj,nhwj->nhw", w2c[:, 2, :3], pred.points) + w2c[:, None, None, 2, 3]
     return pred, frames
+
+
+def _refinement(value: np.ndarray, source: str) -> dict:
+    """The `RefineReport` dict stored as `refinement_json` (`pano3d predict --refine`)."""
+    try:
+        data = json.loads(str(value))
+    except ValueError as exc:
+        raise UserError(f"{source}: refinement_json is not JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{source}: refinement_json is not a JSON object")
+    return data
 
 
 def _class_probabilities(arrays, pred: ScenePrediction, class_logits, to_gt, gt) -> np.ndarray | None:

@@ -4,6 +4,8 @@ A report (the `-o metrics.json` of `pano3d eval`) is
     {"format": FORMAT, "protocols": [...], "classes": {"ids", "names", "thing_ids"}, "options": {...},
      "scenes": {name: {"stats": {protocol: stats}, "metrics": {protocol: metrics}}},
      "aggregate": {protocol: metrics}}
+and, where the predictions were refined (`--refine`), each scene's `RefineReport` as
+`scenes[name]["refine"]` and their totals as `refine` (`refine_summary`).
 `stats` are the outputs of `pano3d.eval.protocols.*_scene` (confusion matrices, voxel counts, instance match
 lists, per-frame depth values, per-scene PQ). `aggregate` is recomputed from all scenes' stats, sorted by
 scene name, so merging shards (`merge_reports`) gives exactly the numbers of a single run.
@@ -141,8 +143,33 @@ def metrics_for(protocol: str, stats: list[dict], classes: dict) -> dict:
     return _METRICS[protocol](stats, classes)
 
 
-def build_report(scene_stats: dict[str, dict[str, dict]], protocols, classes: dict, options: dict) -> dict:
-    """Full report from {scene: {protocol: stats}}; per-scene and aggregate metrics, scenes sorted by name."""
+def refine_summary(per_scene: dict[str, dict]) -> dict:
+    """Totals over scenes' `RefineReport` dicts: scenes refined / kept, frames and frames registered,
+    mean reprojection error (px) before / after over the refined scenes, seconds spent."""
+    done = [r for r in per_scene.values() if r.get("status") == "refined"]
+    return {
+        "scenes": len(per_scene),
+        "refined": len(done),
+        "kept": len(per_scene) - len(done),
+        "matchers": sorted({str(r.get("matcher", "")) for r in per_scene.values()}),
+        "frames": sum(int(r.get("frames", 0)) for r in per_scene.values()),
+        "registered": sum(int(r.get("registered", 0)) for r in done),
+        "error_before": _finite_mean([r.get("error_before") for r in done]),
+        "error_after": _finite_mean([r.get("error_after") for r in done]),
+        "seconds": float(sum(float(r.get("seconds", 0.0)) for r in per_scene.values())),
+    }
+
+
+def build_report(
+    scene_stats: dict[str, dict[str, dict]],
+    protocols,
+    classes: dict,
+    options: dict,
+    refine: dict[str, dict] | None = None,
+) -> dict:
+    """Full report from {scene: {protocol: stats}}; per-scene and aggregate metrics, scenes sorted by
+    name; `refine`: {scene: RefineReport dict} of the scenes whose prediction says what --refine did."""
+    refine = refine or {}
     names = sorted(scene_stats)
     scenes = {
         name: {
@@ -155,12 +182,15 @@ def build_report(scene_stats: dict[str, dict[str, dict]], protocols, classes: di
         }
         for name in names
     }
+    for name in names:
+        if name in refine:
+            scenes[name]["refine"] = refine[name]
     aggregate = {}
     for protocol in protocols:
         stats = [scene_stats[n][protocol] for n in names if protocol in scene_stats[n]]
         if stats:
             aggregate[protocol] = metrics_for(protocol, stats, classes)
-    return {
+    report = {
         "format": FORMAT,
         "protocols": list(protocols),
         "references": references_for(protocols, options),
@@ -170,6 +200,9 @@ def build_report(scene_stats: dict[str, dict[str, dict]], protocols, classes: di
         "scenes": scenes,
         "aggregate": aggregate,
     }
+    if refine:
+        report["refine"] = refine_summary({n: refine[n] for n in names if n in refine})
+    return report
 
 
 def load_report(path: str | Path) -> dict:
@@ -192,6 +225,7 @@ def merge_reports(paths) -> dict:
         raise UserError("--merge needs at least one shard file")
     first_path, first = reports[0]
     scene_stats: dict[str, dict] = {}
+    refine: dict[str, dict] = {}
     for path, report in reports:
         for key in ("protocols", "classes", "options"):
             if report[key] != first[key]:
@@ -200,7 +234,9 @@ def merge_reports(paths) -> dict:
             if name in scene_stats:
                 raise UserError(f"scene {name} appears in more than one shard (second time in {path})")
             scene_stats[name] = scene["stats"]
-    merged = build_report(scene_stats, first["protocols"], first["classes"], first["options"])
+            if "refine" in scene:
+                refine[name] = scene["refine"]
+    merged = build_report(scene_stats, first["protocols"], first["classes"], first["options"], refine)
     runs = [report.get("run") for _, report in reports]
     hashes = {str((run or {}).get("prediction", {}).get("model_hash")) for run in runs
               if isinstance((run or {}).get("prediction"), dict)}  # fmt: skip
@@ -268,4 +304,28 @@ def format_table(report: dict) -> str:
             )
             lines.append(f"{name:<{width}}{cells}")
         lines.append("")
+    if "refine" in report:
+        lines += refine_lines(report)
     return "\n".join(lines)
+
+
+def refine_lines(report: dict) -> list[str]:
+    """The [refine] block of `format_table`: one line per scene (its `RefineReport`) and the totals."""
+    lines = ["[refine]"]
+    width = max(len(n) for n in report["scenes"]) + 2
+    for name, scene in report["scenes"].items():
+        r = scene.get("refine")
+        if r is None:
+            continue
+        if r.get("status") == "refined":
+            text = (f"{r['registered']}/{r['frames']} frames registered by {r['method']}, reprojection "
+                    f"error {r['error_before']:.2f} -> {r['error_after']:.2f} px")  # fmt: skip
+        else:
+            text = f"kept the model's cameras ({r.get('reason', '')})"
+        lines.append(f"{name:<{width}}{text}, {float(r.get('seconds', 0.0)):.1f} s")
+    total = report["refine"]
+    lines.append(
+        f"{'ALL':<{width}}{total['refined']}/{total['scenes']} scenes refined, {total['registered']}/"
+        f"{total['frames']} frames registered, {total['seconds']:.1f} s"
+    )
+    return [*lines, ""]

@@ -5,14 +5,16 @@ come either from `<pred>/<scene>/predictions.npz` files or from `ModelPrediction
 model on each scene's `color/` frames (one `Predictor` per run, no module-level cache; fp32 unless
 its options say otherwise). `oracle` replaces predicted cameras / depth by GT before the lifting
 (`pano3d.eval.oracle`). Every report carries a `run` entry: the machine's CPU and flags and, for a
-model, its folder hash, the precision requested and the precision each prediction ran in.
+model, its folder hash, the precision requested and the precision each prediction ran in, and
+whether `--refine` was on (its options); a refined prediction's `RefineReport` (from the model run
+or a `predict --refine` file) is kept per scene (`scenes[name]["refine"]`, summed in `refine`).
 """
 
 from __future__ import annotations
 
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,8 +35,11 @@ from pano3d.eval.report import PROTOCOLS, build_report
 from pano3d.eval.scene import FrameSelection, select_frames
 from pano3d.inference.inputs import collect_inputs
 from pano3d.inference.loading import load_model, predict_frames
-from pano3d.inference.predictor import PredictOptions, Predictor
+from pano3d.inference.predictor import PredictOptions, Predictor, refined
 from pano3d.model.fingerprint import model_folder_hash
+from pano3d.prediction import Prediction
+from pano3d.refine import RefineOptions, RefineReport
+from pano3d.refine.matching import resolve_matcher
 from pano3d.utils.machine import machine_info
 
 EVAL_PRECISION = "fp32"  # evaluation's default: the same numbers on every machine
@@ -44,7 +49,9 @@ class ModelPredictions:
     """scene folder -> the arrays of its `predictions.npz`, predicted from its `color/` frames.
 
     `model`: a `Pano3D` or `PanSt3R`, or a model name / folder of either kind (loaded once, on
-    first use; `pano3d.inference.loading`).
+    first use; `pano3d.inference.loading`). With `options.refine` each prediction is refined
+    (`pano3d.inference.predictor.refined`) before it is scored; a scene the refinement cannot take
+    (the model sees no overlap) is scored unrefined, its report saying why.
     """
 
     def __init__(self, model, options: PredictOptions | None = None) -> None:
@@ -66,21 +73,32 @@ class ModelPredictions:
             "resolution": opts.resolution,
             "max_pixels": opts.max_pixels,
             "crop": opts.crop,
+            "refine": asdict(opts.refine_options or RefineOptions()) if opts.refine else None,
         }
 
     def __call__(self, scene_dir: Path) -> dict[str, np.ndarray]:
         if isinstance(self._model, (str, Path)):
             self._model = load_model(self._model, self._options.device)
-        if self._predictor is None:
-            self._predictor = Predictor(self._model, self._options)
+        if self._predictor is None:  # refined below, where a scene's refusal can be recorded
+            self._predictor = Predictor(self._model, replace(self._options, refine=False))
         if not (Path(scene_dir) / "color").is_dir():
             raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")
         files = SceneFiles(scene_dir)  # the frames evaluation scores, in its order
         frames = collect_inputs([files.color_path(name) for name in files.frames])
         prediction = predict_frames(self._model, frames, self._options, self._predictor)
+        prediction = self._refined(prediction, frames.images)
         # "precision fp32 on cpu" and the probe's choice without its timings ("precision auto -> ...")
         self._precisions += [n.split(":")[0] for n in prediction.notes if n.startswith("precision ")]
         return prediction.to_npz_arrays()
+
+    def _refined(self, prediction: Prediction, images: list[np.ndarray]) -> Prediction:
+        try:
+            return refined(prediction, self._options, images)
+        except UserError as exc:  # nothing to refine in this scene: scored unrefined, with the reason
+            matcher = resolve_matcher((self._options.refine_options or RefineOptions()).matcher)
+            report = RefineReport("kept", str(exc), matcher, frames=prediction.num_frames)
+            notes = [*prediction.notes, report.summary()]
+            return replace(prediction, notes=notes, refinement=report.to_dict())
 
 
 def predict_for_eval(model, scene_dir, options: PredictOptions | None = None) -> dict[str, np.ndarray]:
@@ -159,6 +177,7 @@ def evaluate_dataset(run: EvalRun) -> dict:
         scenes = scenes[run.shard[0] :: run.shard[1]]
     classes = None
     scene_stats: dict[str, dict] = {}
+    refine: dict[str, dict] = {}
     for scene_dir in tqdm(scenes, desc="eval", unit="scene", disable=not run.progress, file=sys.stderr):
         gt = read_scene(scene_dir, run.classes)
         scene_classes = {
@@ -175,9 +194,11 @@ def evaluate_dataset(run: EvalRun) -> dict:
         else:
             pred, frames = read_prediction(run.pred / gt.name / PREDICTION_FILE, gt)
         scene_stats[gt.name] = _scene_stats(run, gt, pred, frames)
+        if pred.refinement is not None:
+            refine[gt.name] = pred.refinement
     options = {"frames": run.frames, "frame_count": run.frame_count, "oracle": run.oracle}
     options.update(unite=vars(run.unite), iggt=vars(run.iggt), pq=vars(run.pq))
-    report = build_report(scene_stats, run.protocols, classes or {}, options)
+    report = build_report(scene_stats, run.protocols, classes or {}, options, refine)
     report["run"] = run_provenance(run.predict)
     if run.shard:
         report["shard"] = {"index": run.shard[0], "count": run.shard[1]}

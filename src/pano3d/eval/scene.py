@@ -66,6 +66,7 @@ class ScenePrediction:
     consistent across frames); points (N, h, w, 3) predicted 3D points (any similarity frame);
     confidence (N, h, w); depth (N, h, w) predicted depth (any scale); camera_poses (N, 4, 4)
     predicted c2w (the frame of `points`); intrinsics (N, 3, 3) predicted K on the h x w grid.
+    refinement: what `--refine` did to the prediction (`RefineReport.to_dict()`), or None.
     """
 
     class_probs: np.ndarray | None = None
@@ -79,6 +80,7 @@ class ScenePrediction:
     depth: np.ndarray | None = None
     camera_poses: np.ndarray | None = None
     intrinsics: np.ndarray | None = None
+    refinement: dict | None = None
 
     def subset(self, frames: np.ndarray) -> ScenePrediction:
         """The same prediction restricted to frame indices `frames` (M,) (queries keep all K)."""
@@ -93,6 +95,7 @@ class ScenePrediction:
             query_classes=self.query_classes, instance=take(self.instance),
             points=take(self.points), confidence=take(self.confidence), depth=take(self.depth),
             camera_poses=take(self.camera_poses), intrinsics=take(self.intrinsics),
+            refinement=self.refinement,
         )  # fmt: skip
 
     @property
