@@ -97,6 +97,11 @@ def test_a_refined_prediction_file_is_scored_on_its_refined_cameras(tmp_path, ca
     assert main([*source, "--pred", str(tmp_path / "refined")]) == 0  # the table has the [refine] block
     table = capsys.readouterr().out
     assert "[refine]" in table and f"{record.registered}/8 frames registered" in table
+    shard = _eval_cameras([*source, "--shard", "0/1"], tmp_path / "refined", tmp_path / "s.json")
+    assert main(["eval", "--merge", str(tmp_path / "s.json"), "-o", str(tmp_path / "m.json"), "--quiet"]) == 0
+    merged = json.loads((tmp_path / "m.json").read_text())
+    assert merged["refine"] == shard["refine"] == after["refine"]
+    assert merged["scenes"]["scene_0000"]["refine"] == scene_record
 
 
 def _eval_cameras(source, pred, out) -> dict:
