@@ -4,6 +4,7 @@ Each frame is one COLMAP image (SIMPLE_PINHOLE: one focal f = sqrt(fx fy), the p
 fixed at the model's); "shared" puts every frame on one camera. The loss is Cauchy (robust to the
 matches RANSAC let through), the gauge is fixed by two cameras' poses (COLMAP's
 TWO_CAMS_FROM_WORLD). Only registered frames and points seen by >= 2 of them take part.
+`adjust` runs rounds of it with outlier removal (4x then 1x `max_error`) and re-triangulation.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from dataclasses import replace
 import numpy as np
 
 from pano3d.refine.matching import COLMAP_PIXEL_CENTRE
-from pano3d.refine.sparse import SparseScene
+from pano3d.refine.sparse import SparseScene, observation_errors, triangulate
+
+ROUNDS = 3
 
 
 def focal_of(intrinsics: np.ndarray) -> np.ndarray:
@@ -119,3 +122,36 @@ def bundle_adjust(
     config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     pycolmap.create_default_bundle_adjuster(options, config, rec).solve()
     return from_reconstruction(scene, rec, point_of)
+
+
+def focal_observable(scene: SparseScene) -> bool:
+    """Whether to adjust focal lengths: with three registered frames or more. Two views cannot tell
+    a focal from the baseline in the common near-lateral motion (a rectified stereo pair's focal
+    ran off 3x in the Middlebury test), so a pair keeps the model's focal."""
+    return int(scene.registered.sum()) >= 3
+
+
+def adjust(scene: SparseScene, width: int, height: int, shared: bool, max_error: float, rounds: int = ROUNDS):
+    """Rounds of bundle adjustment, outlier removal and re-triangulation of lost points.
+
+    Returns (scene, (M,) bool inlier mask over `scene.tracks`' observations)."""
+    tracks = scene.tracks
+    keep = np.ones(len(tracks.track), bool)
+    current = scene
+    for r in range(rounds):
+        threshold = max_error * (4.0 if r == 0 else 1.0)
+        work = replace(current, tracks=tracks)
+        missing = ~np.isfinite(work.xyz).all(axis=1)
+        if missing.any():
+            sub = triangulate(tracks, work.camera_poses, work.intrinsics, work.registered)
+            work.xyz[missing] = sub[missing]
+        sub_scene = work.with_tracks(keep)
+        sub_scene = bundle_adjust(sub_scene, width, height, shared, refine_focal=focal_observable(sub_scene))
+        kept, old = tracks.subset(keep)
+        xyz = np.full_like(work.xyz, np.nan)
+        xyz[old] = sub_scene.xyz
+        current = replace(sub_scene, tracks=tracks, xyz=xyz)
+        errors = observation_errors(current)
+        keep = errors < threshold
+    errors = observation_errors(current)
+    return current, errors < max_error

@@ -22,7 +22,8 @@ class RefineOptions:
     pairs_per_frame: matched partners of each frame, chosen by the model's co-visibility (all pairs
       when there are at most `exhaustive_below` frames).
     camera: "shared" = one focal for every frame (one camera, a video), "per-frame" = one each,
-      "auto" = shared when the model's focals agree within `shared_focal_spread` (max / min).
+      "auto" = shared when every input frame has the same size (COLMAP's automatic camera rule,
+      without EXIF data; a prediction refined without its input frames: shared), else per-frame.
     max_error: reprojection error (pixels) above which an observation is an outlier.
     min_inlier_ratio: below this fraction of inlier observations after adjusting from the model's
       cameras, that adjustment counts as failed (only incremental mapping's cameras can be used).
@@ -39,12 +40,11 @@ class RefineOptions:
     """
 
     matcher: MatcherName = "sift"
-    max_keypoints: int = 1024
+    max_keypoints: int = 2048
     match_size: int = 1024
     pairs_per_frame: int = 6
     exhaustive_below: int = 10
     camera: CameraMode = "auto"
-    shared_focal_spread: float = 1.05
     max_error: float = 4.0
     min_inlier_ratio: float = 0.6
     min_track_points: int = 20

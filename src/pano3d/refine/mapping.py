@@ -5,19 +5,94 @@ go into a temporary COLMAP database (one SIMPLE_PINHOLE camera per frame, or one
 at the model's focal); the mapper registers frames, triangulates and bundle-adjusts. The largest
 model is returned in its own frame and scale (`pano3d.refine.align` registers it to the model's
 depth). Frames it does not register are marked unregistered.
+
+The mapper starts from a focal prior and refines the focal (with three frames or more); a prior
+far from the truth can stop it from finding an initial pair or register few frames, and the
+model's focal may be far off. So it is run from the model's focal and from COLMAP's own prior
+without EXIF data (1.2 x the long side), and from the model's focal x 0.6 and x 1.6 where those
+differ by more than 10 %: the result that registers the most frames (after `bundle.adjust`),
+then the lowest mean reprojection error, is kept; it stops at the first that registers all.
+Two frames cannot observe the focal: only the model's is used.
+
+Where the mapper builds nothing (COLMAP discards the initial pair of a two-frame input, such as a
+rectified stereo pair), the scene starts from the best pair's relative pose alone: COLMAP's
+calibrated two-view geometry of the pair with the most verified matches (its essential matrix
+with the model's focal; for a pair the focal cannot be told from the images, and the direction
+of a lateral baseline does not depend on it), the other frames unregistered.
 """
 
 from __future__ import annotations
 
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from pano3d.refine.bundle import focal_of
+from pano3d.refine.bundle import adjust, focal_of
+from pano3d.refine.connectivity import registered_frames
 from pano3d.refine.matching import COLMAP_PIXEL_CENTRE
-from pano3d.refine.sparse import SparseScene
+from pano3d.refine.sparse import SparseScene, mean_error, observation_errors, triangulate
 from pano3d.refine.tracks import Tracks
+
+PRIOR_FACTORS = (0.6, 1.6)  # tried around the model's focal
+COLMAP_PRIOR = 1.2  # x the long side: COLMAP's focal prior for an image without EXIF data
+DISTINCT_PRIORS = 1.1
+
+
+@dataclass
+class Mapped:
+    """A mapper result after `bundle.adjust`: the scene, its (M,) inlier observations, the (N,)
+    registered frames, the focal prior (pixels of the matching grid) and the mean inlier error."""
+
+    scene: SparseScene
+    inliers: np.ndarray
+    registered: np.ndarray
+    prior: float
+    error: float
+
+
+def focal_priors(intrinsics: np.ndarray, size: tuple[int, int]) -> list[float]:
+    """The focal priors to map from (module doc), the model's first."""
+    model = float(np.median(focal_of(intrinsics)))
+    if len(intrinsics) < 3:
+        return [model]
+    priors = [model]
+    for candidate in (COLMAP_PRIOR * max(size), *(model * f for f in PRIOR_FACTORS)):
+        if all(max(candidate / p, p / candidate) > DISTINCT_PRIORS for p in priors):
+            priors.append(candidate)
+    return priors
+
+
+def map_cameras(
+    keypoints: list[np.ndarray],
+    pair_matches: dict[tuple[int, int], np.ndarray],
+    tracks: Tracks,
+    intrinsics: np.ndarray,
+    size: tuple[int, int],
+    shared: bool,
+    max_error: float,
+    min_points: int,
+    seed: int,
+) -> Mapped | None:
+    """The best mapping over the focal priors (module doc), or None when none registers two frames.
+    intrinsics (N, 3, 3): the model's on the matching grid; size = (width, height)."""
+    best = None
+    for prior in focal_priors(intrinsics, size):
+        K = np.array(intrinsics, np.float64)
+        K[:, :2, :2] *= prior / float(np.median(focal_of(K)))  # per-frame focals keep their ratios
+        mapped = incremental_mapping(keypoints, pair_matches, tracks, K, size, shared, seed)
+        if mapped is None:
+            continue
+        scene, inliers = adjust(mapped, *size, shared, max_error)
+        registered = registered_frames(scene, inliers, min_points)
+        error = mean_error(observation_errors(scene)[inliers & registered[scene.tracks.frame]])
+        result = Mapped(scene, inliers, registered, prior, error)
+        if best is None or (registered.sum(), -error) > (best.registered.sum(), -best.error):
+            best = result
+        if registered.all():
+            break
+    return best if best is not None and best.registered.sum() >= 2 else None
 
 
 def incremental_mapping(
@@ -68,6 +143,9 @@ def incremental_mapping(
                     image_id, (np.asarray(keypoints[i]) + COLMAP_PIXEL_CENTRE).astype(np.float32)
                 )
             cameras = {cid: db.read_camera(cid) for cid in set(camera_ids)}
+            geometry_options = pycolmap.TwoViewGeometryOptions()
+            geometry_options.compute_relative_pose = True
+            geometries = {}
             for (i, j), matches in pair_matches.items():
                 if not len(matches):
                     continue
@@ -80,8 +158,10 @@ def incremental_mapping(
                     cameras[camera_ids[j]],
                     np.asarray(keypoints[j], np.float64) + COLMAP_PIXEL_CENTRE,
                     m,
+                    geometry_options,
                 )
                 db.write_two_view_geometry(i + 1, j + 1, geometry)
+                geometries[(i, j)] = geometry
         options = pycolmap.IncrementalPipelineOptions()
         options.multiple_models = False
         options.extract_colors = False
@@ -99,12 +179,34 @@ def incremental_mapping(
         reconstructions = pycolmap.incremental_mapping(
             str(database), str(Path(tmp) / "images"), str(Path(tmp) / "out"), options
         )
-    if not reconstructions:
-        return None
-    rec = max(reconstructions.values(), key=lambda r: r.num_reg_images())
-    if rec.num_reg_images() < 2:
-        return None
+    rec = max(reconstructions.values(), key=lambda r: r.num_reg_images(), default=None)
+    if rec is None or rec.num_reg_images() < 2:
+        return two_view_start(geometries, tracks, K)
     return _scene_from_mapper(rec, tracks, K, num)
+
+
+def two_view_start(geometries: dict, tracks: Tracks, intrinsics: np.ndarray) -> SparseScene | None:
+    """The pair with the most inliers of a calibrated two-view geometry (relative pose known), at
+    unit baseline, its points triangulated; other frames unregistered. None without such a pair."""
+    import pycolmap
+
+    calibrated = [
+        (len(g.inlier_matches), pair)
+        for pair, g in geometries.items()
+        if g.config == pycolmap.TwoViewGeometryConfiguration.CALIBRATED and g.cam2_from_cam1 is not None
+    ]
+    if not calibrated:
+        return None
+    i, j = max(calibrated)[1]
+    num = len(intrinsics)
+    poses = np.tile(np.eye(4), (num, 1, 1))
+    w2c = np.eye(4)
+    w2c[:3, :4] = geometries[(i, j)].cam2_from_cam1.matrix()
+    poses[j] = np.linalg.inv(w2c)
+    registered = np.zeros(num, bool)
+    registered[[i, j]] = True
+    K = np.array(intrinsics, np.float64)
+    return SparseScene(K, poses, tracks, triangulate(tracks, poses, K, registered), registered)
 
 
 def _scene_from_mapper(rec, tracks: Tracks, intrinsics: np.ndarray, num: int) -> SparseScene:

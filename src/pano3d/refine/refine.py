@@ -32,9 +32,10 @@ from pano3d.prediction import Prediction
 from pano3d.prediction.segments import segment_geometry
 from pano3d.prediction.sparse import SparseTracks
 from pano3d.refine.align import apply_sim3, fit_to_model
-from pano3d.refine.bundle import bundle_adjust, focal_of
+from pano3d.refine.bundle import adjust, focal_of
 from pano3d.refine.config import RefineOptions
-from pano3d.refine.mapping import incremental_mapping
+from pano3d.refine.connectivity import registered_frames
+from pano3d.refine.mapping import map_cameras
 from pano3d.refine.matching import make_matcher, resolve_matcher
 from pano3d.refine.pairs import covisibility, frame_depth, select_pairs
 from pano3d.refine.relift import depth_fits, relift
@@ -53,7 +54,7 @@ from pano3d.refine.verify import verified_matches
 
 MIN_COVISIBILITY = 0.02  # below this for every pair, the model says the frames do not overlap
 MIN_TRACKS = 20
-ROUNDS = 3
+AGREE_DEGREES = 5.0  # two solutions of the same frames agree within this relative rotation
 
 
 class RefinementFailed(Exception):
@@ -140,26 +141,28 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
     report.tracks = tracks.num_tracks
     if tracks.num_tracks < MIN_TRACKS:
         raise RefinementFailed(f"too few feature tracks ({tracks.num_tracks}) between the frames")
-    focal = focal_of(K0)
-    spread = float(focal.max() / max(focal.min(), 1e-12))
-    shared = options.camera == "shared" or (
-        options.camera == "auto" and spread <= options.shared_focal_spread
-    )
+    one_size = originals is None or len({tuple(o.shape[:2]) for o in originals}) == 1
+    shared = options.camera == "shared" or (options.camera == "auto" and one_size)
     Kg = rescale_intrinsics(K0, grid)
     size = (round(width * grid), round(height * grid))
     start = SparseScene(Kg, P0, tracks, triangulate(tracks, P0, Kg), np.ones(num, bool))
-    scene, inliers = adjust(start, *size, shared, options)
+    scene, inliers = adjust(start, *size, shared, options.max_error)
     report.method = "bundle adjustment"
     registered = registered_frames(scene, inliers, options.min_track_points)
     if inliers.mean() < options.min_inlier_ratio:
         registered[:] = False
-    mapped = incremental_mapping(keypoints, pair_matches, tracks, Kg, size, shared, options.seed)
-    if mapped is not None:
-        scene_b, inliers_b = adjust(mapped, *size, shared, options)
-        registered_b = registered_frames(scene_b, inliers_b, options.min_track_points)
-        if registered_b.sum() >= registered.sum():
-            scene, inliers, registered = scene_b, inliers_b, registered_b
-            report.method = "incremental mapping"
+    mapped = map_cameras(
+        keypoints, pair_matches, tracks, Kg, size, shared, options.max_error, options.min_track_points,
+        options.seed,
+    )  # fmt: skip
+    if mapped is not None and (
+        mapped.registered.sum() >= registered.sum()
+        or not rotations_agree(mapped.scene, scene, mapped.registered & registered)
+    ):  # the adjustment from the model's cameras is kept only where it registers more frames and
+        # agrees with the mapper's independent solution on the frames both register
+        scene, inliers, registered = mapped.scene, mapped.inliers, mapped.registered
+        report.method = "incremental mapping"
+        report.focal_prior = round(mapped.prior / grid, 3)
     if registered.sum() < 2:
         raise RefinementFailed(f"fewer than two frames registered ({int(registered.sum())} of {num})")
     scene = rescale_scene(replace(scene, registered=registered), 1.0 / grid)
@@ -168,9 +171,10 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
     if sim.degenerate:
         raise RefinementFailed("the refined points could not be registered to the model's depth")
     scene = apply_sim3(scene, sim, P0)
-    change = rotation_change(scene.camera_poses, P0)
-    typical = float(np.median(change[registered])) if registered.any() else 0.0
-    registered &= (change <= options.max_rotation_change) | (change <= 3.0 * typical)
+    if report.method == "bundle adjustment":  # the mapper's cameras owe nothing to the model's
+        change = rotation_change(scene.camera_poses, P0)
+        typical = float(np.median(change[registered])) if registered.any() else 0.0
+        registered &= (change <= options.max_rotation_change) | (change <= 3.0 * typical)
     ratio = focal_of(scene.intrinsics) / focal_of(K0)
     registered &= (ratio <= options.max_focal_change) & (ratio >= 1.0 / options.max_focal_change)
     if registered.sum() < 2:
@@ -199,10 +203,16 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
     return rebuild(prediction, final, depth, options)
 
 
-def registered_frames(scene: SparseScene, inliers: np.ndarray, min_points: int) -> np.ndarray:
-    """(N,) bool: frames with a pose that see at least `min_points` inlier observations."""
-    counts = np.bincount(scene.tracks.frame[inliers], minlength=len(scene.registered))
-    return scene.registered & (counts >= min_points)
+def rotations_agree(a: SparseScene, b: SparseScene, frames: np.ndarray, bound: float = AGREE_DEGREES) -> bool:
+    """Whether two solutions' relative rotations between `frames` ((N,) bool, at least two) agree
+    within `bound` degrees (relative to the first of them)."""
+    index = np.flatnonzero(frames)
+    if len(index) < 2:
+        return False
+    first = index[0]
+    rel_a = np.einsum("ji,njk->nik", a.camera_poses[first, :3, :3], a.camera_poses[index, :3, :3])
+    rel_b = np.einsum("ji,njk->nik", b.camera_poses[first, :3, :3], b.camera_poses[index, :3, :3])
+    return bool(rotation_change(rel_a, rel_b).max() <= bound)
 
 
 def rotation_change(poses: np.ndarray, model_poses: np.ndarray) -> np.ndarray:
@@ -264,39 +274,6 @@ def matching_image_size(shape: tuple[int, int], max_side: int) -> tuple[int, int
     height, width = shape
     factor = min(1.0, max_side / max(height, width))
     return max(1, round(width * factor)), max(1, round(height * factor))
-
-
-def focal_observable(scene: SparseScene) -> bool:
-    """Whether to adjust focal lengths: with three registered frames or more. Two views cannot tell
-    a focal from the baseline in the common near-lateral motion (a rectified stereo pair's focal
-    ran off 3x in the Middlebury test), so a pair keeps the model's focal."""
-    return int(scene.registered.sum()) >= 3
-
-
-def adjust(scene: SparseScene, width: int, height: int, shared: bool, options: RefineOptions):
-    """Rounds of bundle adjustment, outlier removal and re-triangulation of lost points.
-
-    Returns (scene, (M,) bool inlier mask over `scene.tracks`' observations)."""
-    tracks = scene.tracks
-    keep = np.ones(len(tracks.track), bool)
-    current = scene
-    for r in range(ROUNDS):
-        threshold = options.max_error * (4.0 if r == 0 else 1.0)
-        work = replace(current, tracks=tracks)
-        missing = ~np.isfinite(work.xyz).all(axis=1)
-        if missing.any():
-            sub = triangulate(tracks, work.camera_poses, work.intrinsics)
-            work.xyz[missing] = sub[missing]
-        sub_scene = work.with_tracks(keep)
-        sub_scene = bundle_adjust(sub_scene, width, height, shared, refine_focal=focal_observable(sub_scene))
-        kept, old = tracks.subset(keep)
-        xyz = np.full_like(work.xyz, np.nan)
-        xyz[old] = sub_scene.xyz
-        current = replace(sub_scene, tracks=tracks, xyz=xyz)
-        errors = observation_errors(current)
-        keep = errors < threshold
-    errors = observation_errors(current)
-    return current, errors < options.max_error
 
 
 def rebuild(

@@ -13,7 +13,9 @@ class RefineReport:
     mapping" (cameras rebuilt from the matches, then Sim(3)-registered to the model's depth).
     Errors are mean reprojection errors in pixels over the tracks' observations, before (the model's
     cameras, points triangulated on them) and after. unregistered: names of frames that keep the
-    model's pose (Sim(3)-aligned with the rest). focal_change: refined / model focal, per frame."""
+    model's pose (Sim(3)-aligned with the rest). focal_change: refined / model focal, per frame.
+    focal_prior: the focal (pixels of the prediction) the incremental mapper started from
+    (`pano3d.refine.mapping.focal_priors`)."""
 
     status: str = "kept"
     reason: str = ""
@@ -30,6 +32,7 @@ class RefineReport:
     error_before: float = float("nan")
     error_after: float = float("nan")
     focal_change: list[float] = field(default_factory=list)
+    focal_prior: float = float("nan")
     seconds: float = 0.0
 
     @property

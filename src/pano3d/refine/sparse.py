@@ -75,10 +75,14 @@ def observation_errors(scene: SparseScene) -> np.ndarray:
     return np.where(bad, np.inf, error)
 
 
-def triangulate(tracks: Tracks, camera_poses: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
-    """(T, 3) linear multi-view (DLT) triangulation of every track; NaN where it is degenerate or
-    behind one of its cameras."""
+def triangulate(
+    tracks: Tracks, camera_poses: np.ndarray, intrinsics: np.ndarray, frames: np.ndarray | None = None
+) -> np.ndarray:
+    """(T, 3) linear multi-view (DLT) triangulation of every track from the observations of
+    `frames` ((N,) bool, default all: the frames with a pose); NaN where it is degenerate, seen by
+    fewer than two of them or behind one of them."""
     num = tracks.num_tracks
+    use = np.ones(len(tracks.track), bool) if frames is None else np.asarray(frames, bool)[tracks.frame]
     if num == 0:
         return np.zeros((0, 3))
     w2c = np.linalg.inv(np.asarray(camera_poses, np.float64))
@@ -88,7 +92,7 @@ def triangulate(tracks: Tracks, camera_poses: np.ndarray, intrinsics: np.ndarray
     x, y = tracks.xy[:, 0:1], tracks.xy[:, 1:2]
     rows = np.stack([x * P[:, 2] - P[:, 0], y * P[:, 2] - P[:, 1]], axis=1)  # (M, 2, 4)
     rows /= np.maximum(np.linalg.norm(rows, axis=2, keepdims=True), 1e-12)
-    normal = np.einsum("mri,mrj->mij", rows, rows)
+    normal = np.einsum("mri,mrj->mij", rows, rows) * use[:, None, None]
     system = np.zeros((num, 4, 4))
     np.add.at(system, tracks.track, normal)
     _, vectors = np.linalg.eigh(system)
@@ -98,8 +102,9 @@ def triangulate(tracks: Tracks, camera_poses: np.ndarray, intrinsics: np.ndarray
         xyz = homogeneous[:, :3] / w[:, None]
     _, z = project(np.nan_to_num(xyz[tracks.track]), tracks.frame, camera_poses, intrinsics)
     behind = np.zeros(num, bool)
-    np.logical_or.at(behind, tracks.track, z <= 1e-9)
-    xyz[behind | (np.abs(w) < 1e-12) | ~np.isfinite(xyz).all(axis=1)] = np.nan
+    np.logical_or.at(behind, tracks.track, use & (z <= 1e-9))
+    views = np.bincount(tracks.track[use], minlength=num)
+    xyz[behind | (views < 2) | (np.abs(w) < 1e-12) | ~np.isfinite(xyz).all(axis=1)] = np.nan
     return xyz
 
 
