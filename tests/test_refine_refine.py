@@ -18,6 +18,7 @@ from pano3d.prediction import Prediction  # noqa: E402
 from pano3d.refine import RefineOptions, refine_prediction  # noqa: E402
 from pano3d.refine.matching import xfeat_available  # noqa: E402
 from support.refine_support import (  # noqa: E402
+    identity_cameras,
     make_scene,
     perturbed_cameras,
     relative_rotation_errors,
@@ -72,6 +73,23 @@ def test_refinement_recovers_perturbed_cameras_with_xfeat(scene, perturbed):  # 
     # than SIFT's on these 224 x 168 renders: 1.95 degrees and 4.4 % measured (docs/refine.md), so
     # this test's bounds are 2.5 degrees and 5 % (a margin for other CPUs' rounding)
     check_recovered(scene, perturbed, "xfeat", focal_bound=0.05, rotation_bound=2.5)
+
+
+def test_cameras_far_off_register_through_incremental_mapping(scene):
+    # the shipped model's failure mode (issue 27): every rotation the identity, the focal 40 % short;
+    # starting from these cameras cannot work, the mapper rebuilds them from the images alone
+    K, poses = identity_cameras(scene, 0.6)
+    prediction = scene_prediction(scene, K, poses)
+    assert relative_rotation_errors(poses, scene.camera_poses).max() > 90.0
+    out, report = refine_prediction(prediction, RefineOptions(matcher="sift"))
+    assert report.refined and report.method == "incremental mapping", report.reason
+    frames = registered_frames(prediction, report)
+    assert frames.sum() >= 6
+    refined = out.camera_poses.astype(np.float64)
+    errors = relative_rotation_errors(refined, scene.camera_poses, np.flatnonzero(frames))
+    assert errors.max() < 2.0
+    focal_error = out.intrinsics[frames, 0, 0] / scene.intrinsics[frames, 0, 0] - 1.0
+    assert np.abs(focal_error).max() < 0.03
 
 
 def test_sift_fallback_refines_without_learned_weights(scene):

@@ -43,6 +43,16 @@ def perturbed_cameras(scene: SceneData, degrees: tuple[float, float], focal_fact
     return K, poses
 
 
+def identity_cameras(scene: SceneData, focal_factor: float):
+    """(intrinsics, c2w poses) of a model whose cameras are far off in the way the shipped model's
+    are (issue 27): every rotation the identity, centres kept, every focal times `focal_factor`."""
+    K = scene.intrinsics.astype(np.float64).copy()
+    K[:, :2, :2] *= focal_factor
+    poses = scene.camera_poses.astype(np.float64).copy()
+    poses[:, :3, :3] = np.eye(3)
+    return K, poses
+
+
 def scene_prediction(scene: SceneData, intrinsics: np.ndarray, poses: np.ndarray) -> Prediction:
     """A `Prediction` of the scene's exact depth and labels on the given cameras."""
     depth = scene.depth.astype(np.float64)

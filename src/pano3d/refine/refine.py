@@ -107,11 +107,12 @@ def refine_prediction(
 
 @contextlib.contextmanager
 def quiet_colmap():
-    """COLMAP's log below errors for the duration (its mapper logs every step)."""
+    """COLMAP's log off for the duration (its mapper logs every step, and an error line for a
+    mapping that registers nothing, which the refinement handles and reports itself)."""
     import pycolmap
 
     before = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = 2
+    pycolmap.logging.minloglevel = 3
     try:
         yield
     finally:

@@ -58,8 +58,9 @@ def project(
     K = np.asarray(intrinsics, np.float64)[frame]
     z = cam[:, 2]
     safe = np.where(np.abs(z) > 1e-12, z, 1e-12)
-    u = K[:, 0, 0] * cam[:, 0] / safe + K[:, 0, 2]
-    v = K[:, 1, 1] * cam[:, 1] / safe + K[:, 1, 2]
+    with np.errstate(over="ignore", invalid="ignore"):  # far or degenerate points: inf, caught later
+        u = K[:, 0, 0] * cam[:, 0] / safe + K[:, 0, 2]
+        v = K[:, 1, 1] * cam[:, 1] / safe + K[:, 1, 2]
     return np.stack([u, v], axis=1), z
 
 
