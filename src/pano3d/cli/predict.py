@@ -244,8 +244,6 @@ def run(args: argparse.Namespace) -> int:
     )
     options = build_options(args)
     if args.stream:
-        if args.refine:
-            raise UserError("--refine is not available with --stream yet; drop one of them")
         return _run_streaming(args, options, start)
     frames = collect_inputs(args.inputs, every=args.every, fps=args.fps, max_frames=args.max_frames)
     if args.refine:
@@ -264,11 +262,20 @@ def run(args: argparse.Namespace) -> int:
 
     prediction = predict_frames(model, frames, options)
     check_some_points_kept(prediction)
-    if prediction.refinement is not None and prediction.refinement.get("status") != "refined":
-        sys.stderr.write(f"warning: --refine {prediction.notes[-1].removeprefix('refine: ')}\n")
+    warn_if_kept(prediction.refinement)
     out = write_outputs(prediction, args.output, export)
     print_summary(prediction, Path(out), time.perf_counter() - start)
     return 0
+
+
+def warn_if_kept(refinement: dict | None) -> None:
+    """A `warning:` line on stderr when --refine kept the model's cameras (the outputs are written)."""
+    if refinement is not None and refinement.get("status") != "refined":
+        from pano3d.refine import RefineReport
+
+        sys.stderr.write(
+            f"warning: --refine {RefineReport.from_dict(refinement).summary().removeprefix('refine: ')}\n"
+        )
 
 
 def _stream_source(args: argparse.Namespace):
@@ -308,6 +315,7 @@ def _run_streaming(args: argparse.Namespace, options, start: float) -> int:
     summary = predict_stream_to_folder(model, frames, args.output, stream)
     bar.close()
     meta = summary.meta
+    warn_if_kept(meta.refinement)
     rows = [
         ("frames", f"{meta.num_frames} at {meta.size[1]}x{meta.size[0]} (streamed)"),
         ("points", f"{meta.num_points:,} (confidence >= {meta.min_confidence:g})"),

@@ -95,7 +95,8 @@ class StreamMeta:
     """OUT/meta.json. keyframes: frame numbers of the keyframe pass (None: given as images);
     instance_ids: how ids are numbered; notes: what a normal prediction's notes say; seconds /
     frames_per_second: the whole run, decoding to the last file written; peak_rss_mb: the
-    process's peak over the whole run (exports included)."""
+    process's peak over the whole run (exports included); refinement: what `--refine` did (the
+    `RefineReport` of the keyframes, `pano3d.inference.stream_refine`), None without it."""
 
     num_frames: int
     frame_names: list[str]
@@ -117,6 +118,7 @@ class StreamMeta:
     frames_per_second: float = 0.0
     peak_rss_mb: float = 0.0
     rss_mb_after_chunk: list[tuple[int, float]] = field(default_factory=list)
+    refinement: dict | None = None
 
     def write(self, folder: Path) -> None:
         (Path(folder) / META_NAME).write_text(json.dumps(asdict(self), indent=1) + "\n")
@@ -201,6 +203,7 @@ def frames_prediction(
         text_encoder=meta.text_encoder,
         text_template=meta.text_template,
         notes=list(meta.notes),
+        refinement=meta.refinement,
     )
 
 

@@ -15,6 +15,8 @@ run leaves the previous OUT or nothing.
 3. Passes over the frame files: the segmenter's extra passes (PanSt3R's official post-processing
    over the whole sequence), and the gathering of the scene sphere (`cleanup.SphereSample`, the
    same point sample as `predict`).
+   With `--refine` (`PredictOptions.refine`), the keyframes' cameras are refined and every frame
+   file moved by its nearest refined keyframe's correction (`inference.stream_refine`) first.
 4. The finishing pass (`pano3d.export.stream_outputs.finish_stream_folder`): far points dropped,
    final labels, PLY, label images, and the exports of a bounded sample of frames.
 5. meta.json, with the whole run's time and peak memory; then the rename.
@@ -62,7 +64,9 @@ from pano3d.inference.options import StreamOptions, postprocess_for
 from pano3d.inference.resize import fit_frame, resize_notes
 from pano3d.inference.runner import Runner
 from pano3d.inference.runners import runner_for
+from pano3d.inference.stream_refine import refine_stream
 from pano3d.prediction import NPZ_NAME, Prediction
+from pano3d.refine import check_refinable
 from pano3d.utils.atomic import atomic_dir, check_replaceable_dir
 
 
@@ -183,6 +187,8 @@ def predict_stream_to_folder(
     keyframes, key_items = _keyframe_items(runner, frames, keyframe_frames)
     if not key_items:
         raise UserError("no keyframes to predict on")
+    if predict.refine:  # one keyframe, bad options, a matcher not installed: before any work
+        check_refinable(len(key_items) if keyframes is not None else 2, predict.refine_options)
     size = runner.target_size(*key_items[0][1].shape[:2])
     with atomic_dir(out_dir) as tmp:
         (tmp / FRAMES_DIR).mkdir()
@@ -224,21 +230,8 @@ def predict_stream_to_folder(
             for name in names:
                 segmenter.observe(StreamFrame.load_key(frame_path(tmp, name), "mask_logits"), size)
             segmenter.end_pass()
-        for name in names:
-            path = frame_path(tmp, name)
-            sphere.gather(StreamFrame.load_key(path, "points"), StreamFrame.load_key(path, "confidence"))
-        centre_radius = sphere.sphere()
+
         far_count = 0
-
-        def finish(_: int, frame: StreamFrame) -> StreamFrame:
-            nonlocal far_count
-            far = far_mask(frame.points, usable(frame.confidence), centre_radius)
-            if far.any():
-                frame.confidence = np.where(far, np.float32(0), frame.confidence)
-                far_count += int(far.sum())
-            frame.semantic, frame.instance = segmenter.labels(frame, size)
-            return frame
-
         notes = list(getattr(frames, "notes", []))
         notes += resize_notes(seen, size, predict.crop)
         notes += precision.notes + [f"precision {precision.name} on {runner.device}"]
@@ -265,6 +258,22 @@ def predict_stream_to_folder(
             instances=segmenter.instances(),
             rss_mb_after_chunk=trace,
         )
+        if predict.refine:  # the keyframes' cameras refined, every frame file moved by them
+            refine_stream(tmp, meta, state.query_arrays, frames, predict, options.compress_npz)
+        for name in names:
+            path = frame_path(tmp, name)
+            sphere.gather(StreamFrame.load_key(path, "points"), StreamFrame.load_key(path, "confidence"))
+        centre_radius = sphere.sphere()
+
+        def finish(_: int, frame: StreamFrame) -> StreamFrame:
+            nonlocal far_count
+            far = far_mask(frame.points, usable(frame.confidence), centre_radius)
+            if far.any():
+                frame.confidence = np.where(far, np.float32(0), frame.confidence)
+                far_count += int(far.sum())
+            frame.semantic, frame.instance = segmenter.labels(frame, size)
+            return frame
+
         finish_options = FinishOptions(
             options.max_sample_frames, options.frame_point_budget, options.write_npz, options.compress_npz
         )
