@@ -27,11 +27,13 @@ class RefineOptions:
     max_error: reprojection error (pixels) above which an observation is an outlier.
     min_inlier_ratio: below this fraction of inlier observations after adjusting from the model's
       cameras, that adjustment counts as failed (only incremental mapping's cameras can be used).
-    min_track_points: 3D points a frame must see to count as registered.
+    min_track_points: 3D points a frame must see to count as registered (and be tied to the
+      largest group of frames by shared tracks: `pano3d.refine.connectivity`).
     max_rotation_change: a frame whose refined rotation is further than this (degrees) from the
       model's after the Sim(3) registration, and further than 3x the median of the registered
       frames' changes, is not registered (a mirrored or planar-ambiguous registration of one frame;
-      a model whose cameras are all far off keeps every frame).
+      a model whose cameras are all far off keeps every frame). Only for the adjustment started
+      from the model's cameras: the incremental mapper's owe nothing to them.
     max_focal_change: a frame whose refined focal is more than this factor from the model's (either
       way) is not registered (a focal that ran off in a weakly constrained adjustment).
     depth_shift: fit each view's depth as scale * depth + shift (a model that is not metric up to

@@ -5,12 +5,15 @@
 2. from the model's cameras: points triangulated on them, then robust bundle adjustment of poses,
    focal(s) and points, outliers (> max_error px) removed between rounds (`bundle`); this counts
    as failed where under `min_inlier_ratio` of the observations are inliers after it.
-3. the cameras are also rebuilt from the matches alone by incremental mapping (`mapping`, seeded
-   by the model's focal) and adjusted the same way; that result is kept unless it registers fewer
-   frames than step 2 (a bundle adjustment started far from the truth can settle on a consistent
-   but wrong solution; the mapper's two-view start does not depend on the model's poses).
-4. the result is Sim(3)-registered to the model's depth (`align`); frames that see fewer than
-   `min_track_points` inlier points keep the model's pose (listed as unregistered).
+3. the cameras are also rebuilt from the matches alone by incremental mapping (`mapping`, from
+   several focal priors; a two-view start where the mapper builds nothing) and adjusted the same
+   way; that result is kept unless step 2 registers more frames and agrees with it (a bundle
+   adjustment started far from the truth can settle on a consistent but wrong solution; the
+   mapper's start does not depend on the model's poses). A frame counts as registered when it
+   sees `min_track_points` inlier points and is tied to the largest group of frames by shared
+   tracks (`connectivity`).
+4. the result is Sim(3)-registered to the model's depth (`align`); frames that do not register
+   keep the model's pose (listed as unregistered).
 5. if the refined cameras do not lower the reprojection error of the same observations, the
    model's cameras are kept; else every view's depth is fitted to the points and re-lifted
    (`relift`), segment extents recomputed, and the measured tracks stored for the COLMAP export.
