@@ -42,7 +42,7 @@ class RefineOptions:
     """
 
     matcher: MatcherName = "sift"
-    max_keypoints: int = 2048
+    max_keypoints: int = 4096
     match_size: int = 1024
     pairs_per_frame: int = 6
     exhaustive_below: int = 10
