@@ -36,7 +36,7 @@ STAGES = {
     "features + matching + verification": ("refine.py", "match_frames"),
     "  of which: fundamental-matrix RANSAC": ("verify.py", "verified_matches"),
     "tracks": ("tracks.py", "build_tracks"),
-    "bundle adjustment rounds (both starts)": ("refine.py", "adjust"),
+    "bundle adjustment rounds (both starts)": ("bundle.py", "adjust"),
     "incremental mapping (mapper only)": ("mapping.py", "incremental_mapping"),
     "dense re-build": ("refine.py", "rebuild"),
 }
