@@ -172,7 +172,7 @@ def test_a_failing_refinement_keeps_the_unrefined_stream(model, tmp_path):
 
 
 def test_one_keyframe_is_refused_before_any_work(model, tmp_path):
-    with pytest.raises(UserError, match="at least two"):
+    with pytest.raises(UserError, match="at least two .raise --keyframes"):
         predict_stream_to_folder(model, frames(), tmp_path / "one", options(True, keyframes=1))
     assert not (tmp_path / "one").exists()
 

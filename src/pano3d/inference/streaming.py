@@ -188,7 +188,11 @@ def predict_stream_to_folder(
     if not key_items:
         raise UserError("no keyframes to predict on")
     if predict.refine:  # one keyframe, bad options, a matcher not installed: before any work
-        check_refinable(len(key_items) if keyframes is not None else 2, predict.refine_options)
+        if keyframes is not None and len(key_items) < 2:
+            raise UserError(
+                "--stream --refine refines the keyframes: it needs at least two (raise --keyframes)"
+            )
+        check_refinable(2, predict.refine_options)
     size = runner.target_size(*key_items[0][1].shape[:2])
     with atomic_dir(out_dir) as tmp:
         (tmp / FRAMES_DIR).mkdir()
