@@ -111,7 +111,8 @@ def add_refine_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--refine",
         action="store_true",
-        help="bundle-adjust the cameras on image matches and re-fuse the cloud on them (docs/refine.md)",
+        help="bundle-adjust the cameras on image matches and re-fuse the cloud on them (with --stream: "
+        "the keyframes, every frame moved by them; docs/refine.md)",
     )
     parser.add_argument(
         "--refine-matcher",
