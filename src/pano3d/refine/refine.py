@@ -149,24 +149,31 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
     shared = options.camera == "shared" or (options.camera == "auto" and one_size)
     Kg = rescale_intrinsics(K0, grid)
     size = (round(width * grid), round(height * grid))
-    start = SparseScene(Kg, P0, tracks, triangulate(tracks, P0, Kg), np.ones(num, bool))
-    scene, inliers = adjust(start, *size, shared, options.max_error)
-    report.method = "bundle adjustment"
-    registered = registered_frames(scene, inliers, options.min_track_points)
-    if inliers.mean() < options.min_inlier_ratio:
-        registered[:] = False
     mapped = map_cameras(
         keypoints, pair_matches, tracks, Kg, size, shared, options.max_error, options.min_track_points,
         options.seed,
     )  # fmt: skip
-    if mapped is not None and (
-        mapped.registered.sum() >= registered.sum()
-        or not rotations_agree(mapped.scene, scene, mapped.registered & registered)
-    ):  # the adjustment from the model's cameras is kept only where it registers more frames and
-        # agrees with the mapper's independent solution on the frames both register
+    if mapped is not None and mapped.registered.all():
+        # the adjustment from the model's cameras could only be kept where it registers more
+        # frames than the mapper: with every frame mapped it cannot, so it is not run
         scene, inliers, registered = mapped.scene, mapped.inliers, mapped.registered
         report.method = "incremental mapping"
         report.focal_prior = round(mapped.prior / grid, 3)
+    else:
+        start = SparseScene(Kg, P0, tracks, triangulate(tracks, P0, Kg), np.ones(num, bool))
+        scene, inliers = adjust(start, *size, shared, options.max_error)
+        report.method = "bundle adjustment"
+        registered = registered_frames(scene, inliers, options.min_track_points)
+        if inliers.mean() < options.min_inlier_ratio:
+            registered[:] = False
+        if mapped is not None and (
+            mapped.registered.sum() >= registered.sum()
+            or not rotations_agree(mapped.scene, scene, mapped.registered & registered)
+        ):  # the adjustment from the model's cameras is kept only where it registers more frames and
+            # agrees with the mapper's independent solution on the frames both register
+            scene, inliers, registered = mapped.scene, mapped.inliers, mapped.registered
+            report.method = "incremental mapping"
+            report.focal_prior = round(mapped.prior / grid, 3)
     if registered.sum() < 2:
         raise RefinementFailed(f"fewer than two frames registered ({int(registered.sum())} of {num})")
     scene = rescale_scene(replace(scene, registered=registered), 1.0 / grid)
