@@ -205,3 +205,28 @@ def test_features_on_full_size_originals_refine_on_the_prediction_grid(scene):
     assert np.abs(focal_error).max() < 0.03
     # the tracks are on the prediction's grid
     assert out.sparse.obs_xy.max(axis=0)[0] < width and out.sparse.obs_xy.max(axis=0)[1] < height
+
+
+def test_frames_whose_depth_scale_disagrees_leave_the_registered_set():
+    # 8 identity cameras see 60 points each; frames 5-7's model depth is 3x too small, as if the
+    # refinement had fallen into two parts at different scales: they are not registered
+    from pano3d.refine.refine import consistent_depth_scales
+    from pano3d.refine.sparse import SparseScene, project
+    from pano3d.refine.tracks import Tracks
+
+    rng = np.random.default_rng(0)
+    num, height, width = 8, 48, 64
+    K = np.tile(np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]]), (num, 1, 1))
+    poses = np.tile(np.eye(4), (num, 1, 1))
+    xyz = np.stack([rng.uniform(-1, 1, 60), rng.uniform(-0.7, 0.7, 60), rng.uniform(2, 4, 60)], 1)
+    track, frame = np.repeat(np.arange(60), num), np.tile(np.arange(num), 60)
+    uv, z = project(xyz[track], frame, poses, K)
+    depth = np.zeros((num, height, width))
+    col, row = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+    depth[frame, row, col] = z / np.where(frame >= 5, 3.0, 1.0)
+    tracks = Tracks(track, frame, np.arange(len(track)), np.stack([col, row], 1).astype(float))
+    scene = SparseScene(K, poses, tracks, xyz, np.ones(num, bool))
+    options = RefineOptions(min_track_points=20)
+    assert consistent_depth_scales(scene, depth, options).tolist() == [True] * 5 + [False] * 3
+    depth[frame, row, col] = z  # one scale: all kept
+    assert consistent_depth_scales(scene, depth, options).all()

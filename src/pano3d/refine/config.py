@@ -36,6 +36,10 @@ class RefineOptions:
       from the model's cameras: the incremental mapper's owe nothing to them.
     max_focal_change: a frame whose refined focal is more than this factor from the model's (either
       way) is not registered (a focal that ran off in a weakly constrained adjustment).
+    max_depth_scale_spread: a frame whose depth scale onto the refined points (relift.depth_fits)
+      is more than this factor from the median of the registered frames' is not registered: the
+      model's views share one scale, so a refinement whose views do not (an adjusted solution that
+      fell into parts at different scales) is wrong there.
     depth_shift: fit each view's depth as scale * depth + shift (a model that is not metric up to
       scale) instead of scale * depth.
     seed: RANSAC and mapping seed (results are deterministic for a seed).
@@ -52,6 +56,7 @@ class RefineOptions:
     min_track_points: int = 20
     max_rotation_change: float = 60.0
     max_focal_change: float = 2.0
+    max_depth_scale_spread: float = 2.0
     min_pair_inliers: int = 15
     depth_shift: bool = False
     seed: int = 0

@@ -198,6 +198,22 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
     )
     used = inliers & registered[tracks.frame]
     final = scene.with_tracks(used)
+    consistent = consistent_depth_scales(final, depth, options)
+    if not consistent[registered].all():
+        registered &= consistent
+        if registered.sum() < 2:
+            raise RefinementFailed(
+                "the refined frames disagree on the scene's scale (their depth scales onto the refined "
+                f"points spread beyond {options.max_depth_scale_spread:g}x)"
+            )
+        scene = replace(
+            scene,
+            registered=registered,
+            camera_poses=np.where(registered[:, None, None], scene.camera_poses, P0),
+            intrinsics=np.where(registered[:, None, None], scene.intrinsics, K0),
+        )
+        used = inliers & registered[tracks.frame]
+        final = scene.with_tracks(used)
     before = SparseScene(K0, P0, final.tracks, triangulate(final.tracks, P0, K0), np.ones(num, bool))
     report.error_before = mean_error(observation_errors(before))
     errors = observation_errors(final)
@@ -212,6 +228,21 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
             f"{report.error_after:.2f} px)"
         )
     return rebuild(prediction, final, depth, options)
+
+
+def consistent_depth_scales(scene: SparseScene, depth: np.ndarray, options: RefineOptions) -> np.ndarray:
+    """(N,) bool: the registered frames whose depth scale onto the scene's points lies within
+    `max_depth_scale_spread` of the registered frames' median (unregistered frames: True)."""
+    scale, _ = depth_fits(
+        scene, depth, np.isfinite(observation_errors(scene)), options.min_track_points, options.depth_shift
+    )
+    ok = np.ones(len(scale), bool)
+    fitted = scene.registered & (scale > 0)
+    if fitted.sum() < 2:
+        return ok
+    spread = np.abs(np.log(np.where(fitted, scale, 1.0) / np.median(scale[fitted])))
+    ok[scene.registered] = (spread <= np.log(options.max_depth_scale_spread))[scene.registered]
+    return ok
 
 
 def rotations_agree(a: SparseScene, b: SparseScene, frames: np.ndarray, bound: float = AGREE_DEGREES) -> bool:
