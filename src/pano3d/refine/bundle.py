@@ -19,14 +19,6 @@ from pano3d.refine.sparse import SparseScene, observation_errors, triangulate
 ROUNDS = 3
 
 
-def solver_threads() -> int:
-    """Threads of the bundle adjustments: the process's compute threads (`torch.get_num_threads()`,
-    what `--threads` / OMP_NUM_THREADS set), so `--refine` uses the cores the prediction uses."""
-    import torch
-
-    return max(1, int(torch.get_num_threads()))
-
-
 def focal_of(intrinsics: np.ndarray) -> np.ndarray:
     """(N,) single focal sqrt(fx fy) of (N, 3, 3) intrinsics."""
     K = np.asarray(intrinsics, np.float64)
@@ -123,7 +115,7 @@ def bundle_adjust(
     options.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
     options.ceres.loss_function_scale = 1.0
     options.ceres.solver_options.max_num_iterations = iterations
-    options.ceres.solver_options.num_threads = solver_threads()
+    options.ceres.solver_options.num_threads = 1
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.images:
         config.add_image(image_id)

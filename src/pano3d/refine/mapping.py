@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pano3d.refine.bundle import adjust, focal_of, solver_threads
+from pano3d.refine.bundle import adjust, focal_of
 from pano3d.refine.connectivity import registered_frames
 from pano3d.refine.matching import COLMAP_PIXEL_CENTRE
 from pano3d.refine.sparse import SparseScene, mean_error, observation_errors, triangulate
@@ -165,7 +165,7 @@ def incremental_mapping(
         options = pycolmap.IncrementalPipelineOptions()
         options.multiple_models = False
         options.extract_colors = False
-        options.num_threads = solver_threads()
+        options.num_threads = 1
         options.random_seed = int(seed)
         options.min_num_matches = 15
         options.ba_refine_principal_point = False
