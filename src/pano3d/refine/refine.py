@@ -190,12 +190,7 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
     registered &= (ratio <= options.max_focal_change) & (ratio >= 1.0 / options.max_focal_change)
     if registered.sum() < 2:
         raise RefinementFailed("fewer than two frames registered within the rotation and focal bounds")
-    scene = replace(
-        scene,
-        registered=registered,
-        camera_poses=np.where(registered[:, None, None], scene.camera_poses, P0),
-        intrinsics=np.where(registered[:, None, None], scene.intrinsics, K0),
-    )
+    scene = only_registered(scene, registered, P0, K0)
     used = inliers & registered[tracks.frame]
     final = scene.with_tracks(used)
     consistent = consistent_depth_scales(final, depth, options)
@@ -206,12 +201,7 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
                 "the refined frames disagree on the scene's scale (their depth scales onto the refined "
                 f"points spread beyond {options.max_depth_scale_spread:g}x)"
             )
-        scene = replace(
-            scene,
-            registered=registered,
-            camera_poses=np.where(registered[:, None, None], scene.camera_poses, P0),
-            intrinsics=np.where(registered[:, None, None], scene.intrinsics, K0),
-        )
+        scene = only_registered(scene, registered, P0, K0)
         used = inliers & registered[tracks.frame]
         final = scene.with_tracks(used)
     before = SparseScene(K0, P0, final.tracks, triangulate(final.tracks, P0, K0), np.ones(num, bool))
@@ -228,6 +218,17 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
             f"{report.error_after:.2f} px)"
         )
     return rebuild(prediction, final, depth, options)
+
+
+def only_registered(scene: SparseScene, registered: np.ndarray, P0: np.ndarray, K0: np.ndarray):
+    """The scene with `registered` (N,) and the model's poses P0 / intrinsics K0 for the other frames."""
+    keep = registered[:, None, None]
+    return replace(
+        scene,
+        registered=registered,
+        camera_poses=np.where(keep, scene.camera_poses, P0),
+        intrinsics=np.where(keep, scene.intrinsics, K0),
+    )
 
 
 def consistent_depth_scales(scene: SparseScene, depth: np.ndarray, options: RefineOptions) -> np.ndarray:
