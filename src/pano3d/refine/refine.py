@@ -220,7 +220,9 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
     return rebuild(prediction, final, depth, options)
 
 
-def only_registered(scene: SparseScene, registered: np.ndarray, P0: np.ndarray, K0: np.ndarray):
+def only_registered(
+    scene: SparseScene, registered: np.ndarray, P0: np.ndarray, K0: np.ndarray
+) -> SparseScene:
     """The scene with `registered` (N,) and the model's poses P0 / intrinsics K0 for the other frames."""
     keep = registered[:, None, None]
     return replace(
