@@ -26,6 +26,7 @@ class EncoderOutput:
     pos: torch.Tensor
     grid: tuple[int, int]
     image_size: tuple[int, int]
+    descriptors: torch.Tensor | None = None  # (B, N, T, D_desc) unit-norm, for the correspondence bias
 
 
 @dataclass

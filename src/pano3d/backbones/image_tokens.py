@@ -25,6 +25,7 @@ from pano3d.layers.efficientnet_lite import STRIDE_CHANNELS, EfficientNetLite0, 
 
 IMAGE_TOKEN_BACKBONES = ("", "efficientnet_lite0")
 _STRIDES = (8, 16, 32)
+DESCRIPTOR_DIM = sum(STRIDE_CHANNELS[s] for s in _STRIDES)
 
 
 class ImageTokens(nn.Module):
@@ -34,7 +35,7 @@ class ImageTokens(nn.Module):
         super().__init__()
         self.net = EfficientNetLite0(out_strides=_STRIDES)
         self.net.requires_grad_(False)
-        self.project = nn.Linear(sum(STRIDE_CHANNELS[s] for s in _STRIDES), dim)
+        self.project = nn.Linear(DESCRIPTOR_DIM, dim)
         nn.init.zeros_(self.project.weight)
         nn.init.zeros_(self.project.bias)
 
@@ -47,18 +48,29 @@ class ImageTokens(nn.Module):
         self.net.eval()  # frozen: ImageNet BatchNorm statistics, never batch statistics
         return self
 
-    def forward(self, images: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+    def forward(
+        self, images: torch.Tensor, grid: tuple[int, int], descriptors: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """-> token additions (B, h*w, dim); with `descriptors` also the unit-norm CNN cells
+        (B, h*w, DESCRIPTOR_DIM) that the correspondence bias compares (no gradient)."""
         dtype = self.project.weight.dtype
         with torch.no_grad():
             maps = self.net(images.to(dtype))
-            stacked = torch.cat(
-                [
-                    F.adaptive_avg_pool2d(maps[s], grid) if s == 8 else _resized(maps[s], grid)
-                    for s in _STRIDES
-                ],
-                dim=1,
+            stacked = (
+                torch.cat(
+                    [
+                        F.adaptive_avg_pool2d(maps[s], grid) if s == 8 else _resized(maps[s], grid)
+                        for s in _STRIDES
+                    ],
+                    dim=1,
+                )
+                .flatten(2)
+                .transpose(1, 2)
             )
-        return self.project(stacked.flatten(2).transpose(1, 2))
+        added = self.project(stacked)
+        if not descriptors:
+            return added
+        return added, F.normalize(stacked.float(), dim=-1)
 
 
 def _resized(feature: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
@@ -67,4 +79,4 @@ def _resized(feature: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(feature, size=grid, mode="bilinear", align_corners=False)
 
 
-__all__ = ["IMAGE_TOKEN_BACKBONES", "ImageTokens", "imagenet_lite0_state_dict"]
+__all__ = ["DESCRIPTOR_DIM", "IMAGE_TOKEN_BACKBONES", "ImageTokens", "imagenet_lite0_state_dict"]

@@ -1,7 +1,7 @@
 """Named presets of a backbone config, with field overrides: one rule for both backbones.
 
-    all_to_all_preset("tiny", dec_depth=2)   # same call shape as
-    online_preset("tiny", dec_depth=3)
+all_to_all_preset("tiny", dec_depth=2)   # same call shape as
+online_preset("tiny", dec_depth=3)
 """
 
 from __future__ import annotations

@@ -508,7 +508,7 @@ def _freeze_unweighted_read_outs(head: nn.Module, weights: DenseAuxLossConfig) -
 
 # backbone config keys that add modules to a backbone: a run may switch them on over an
 # `init_from` folder that lacks them (its other backbone sizes are the folder's)
-_ADDED_MODULE_KEYS = ("image_tokens",)
+_ADDED_MODULE_KEYS = {"image_tokens": "image_tokens.", "correspondence_bias": "decoder.correspondence_bias"}
 
 
 def _with_added_modules(folder: dict[str, Any], requested: dict[str, Any]) -> dict[str, Any]:
@@ -520,7 +520,8 @@ def _with_added_modules(folder: dict[str, Any], requested: dict[str, Any]) -> di
 def _load_backbone_adding(backbone: nn.Module, state: dict[str, torch.Tensor]) -> None:
     """Load a folder's backbone weights; only the modules of `_ADDED_MODULE_KEYS` may be missing."""
     missing, unexpected = backbone.load_state_dict(state, strict=False)
-    wrong = [k for k in missing if k.split(".")[0] not in _ADDED_MODULE_KEYS] + list(unexpected)
+    added = tuple(_ADDED_MODULE_KEYS.values())
+    wrong = [k for k in missing if not k.startswith(added)] + list(unexpected)
     if wrong:
         raise UserError(f"task.options.init_from: backbone weights do not fit the model ({wrong[:3]} ...)")
 

@@ -50,6 +50,7 @@ class OnlineBackboneConfig:
     rope_base: float = 100.0
     rope_f0: float = 1.0
     image_tokens: str = ""
+    correspondence_bias: float = 0.0
 
     @property
     def head_output_dim(self) -> int:
@@ -94,6 +95,11 @@ class OnlineBackboneConfig:
             )
         if self.mlp_ratio <= 0:
             raise UserError(f"config key 'mlp_ratio' must be positive, got {self.mlp_ratio}")
+        if self.correspondence_bias < 0 or (self.correspondence_bias and not self.image_tokens):
+            raise UserError(
+                "config key 'correspondence_bias' must be >= 0 and needs 'image_tokens' (its descriptors), "
+                f"got {self.correspondence_bias} with image_tokens {self.image_tokens!r}"
+            )
         if self.image_tokens not in ("", "efficientnet_lite0"):
             raise UserError(
                 "config key 'image_tokens' must be '' (off) or 'efficientnet_lite0', "

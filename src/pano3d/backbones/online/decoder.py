@@ -160,10 +160,18 @@ class MemoryDecoder(nn.Module):
         rope: RoPE2D,
         feedback: str = "single_mlp",
         memory_mode: str = "kv",
+        correspondence_bias: float = 0.0,
     ) -> None:
         super().__init__()
         self.embed_dim = dim
         self.memory_mode = memory_mode
+        # optional (not official): per layer and head, beta * cos(descriptors) added to the memory
+        # cross-attention logits; the descriptors are stored as one more memory "layer"
+        self.correspondence_bias = (
+            nn.Parameter(torch.full((depth, num_heads), float(correspondence_bias)))
+            if correspondence_bias
+            else None
+        )
         self.feat_embed_enc_to_dec = nn.Linear(enc_dim, dim)
         self.image2_embed = nn.Parameter(0.02 * torch.randn(1, 1, dim))
         self.blocks_dec = nn.ModuleList(
@@ -203,7 +211,30 @@ class MemoryDecoder(nn.Module):
             block.memory_mode = mode
 
     def empty_memory(self, batch_size: int, device=None, dtype: torch.dtype = torch.float32) -> Memory:
-        return Memory.empty(self.depth, batch_size, self.memory_dim, device=device, dtype=dtype)
+        if self.correspondence_bias is None:
+            return Memory.empty(self.depth, batch_size, self.memory_dim, device=device, dtype=dtype)
+        from pano3d.backbones.image_tokens import DESCRIPTOR_DIM
+
+        dims = [self.memory_dim] * self.depth + [DESCRIPTOR_DIM]
+        return Memory.empty(
+            len(dims), batch_size, self.memory_dim, device=device, dtype=dtype, layer_dims=dims
+        )
+
+    def _query_descriptors(self, groups: list[DecoderGroup], batch_size: int) -> torch.Tensor:
+        """(B, sum n_g N_g, D_desc) descriptors of the call's views, in concat_views order."""
+        if any(g.descriptors is None for g in groups):
+            raise ValueError("a decoder with a correspondence bias needs the encoder's descriptors")
+        return torch.cat([g.descriptors.reshape(batch_size, -1, g.descriptors.shape[-1]) for g in groups], 1)
+
+    def _bias_masks(
+        self, query: torch.Tensor, stored: torch.Tensor, attn_mask: torch.Tensor | None
+    ) -> list[torch.Tensor]:
+        """Per layer, the float attention mask (B, heads, Nq, Nm): beta_l,h * cos, -inf where blocked."""
+        cos = (query.float() @ stored.float().transpose(1, 2))[:, None]  # (B, 1, Nq, Nm)
+        masks = [beta[None, :, None, None] * cos for beta in self.correspondence_bias]
+        if attn_mask is None:
+            return masks
+        return [m.masked_fill(~attn_mask, float("-inf")) for m in masks]
 
     def _project(self, groups: list[DecoderGroup], initialising: bool) -> list[torch.Tensor]:
         """Encoder tokens -> decoder views (B*n_g, N_g, D) with image2_embed added."""
@@ -274,6 +305,17 @@ class MemoryDecoder(nn.Module):
             staging = MemoryAppend(memory, sum(sizes), in_place=self._in_place_allowed(groups))
             new_layer_inputs = []
 
+        layer_masks = None
+        if self.correspondence_bias is not None:
+            new_descriptors = self._query_descriptors(groups, B)
+            stored_descriptors = (
+                staging.keys(self.depth, new_descriptors) if update else memory.layer(self.depth)
+            )
+            layer_masks = self._bias_masks(new_descriptors, stored_descriptors, attn_mask)
+
+        def mask_of(index: int) -> torch.Tensor | None:
+            return attn_mask if layer_masks is None else layer_masks[index].to(views[0].dtype)
+
         chunks = None
         if update and keep_all is None:
             streams = stream_count(num_views, views[0].device)
@@ -283,7 +325,7 @@ class MemoryDecoder(nn.Module):
         for index, block in enumerate(self.blocks_dec):
             if chunks is not None:  # per layer: memory rows of every view, then each view's update
                 view_chunks, layer_input = chunks.update_layer(
-                    block, view_chunks, pos_chunks, attn_mask, B, staging, index
+                    block, view_chunks, pos_chunks, mask_of(index), B, staging, index
                 )
                 new_layer_inputs.append(layer_input)
                 continue
@@ -293,7 +335,7 @@ class MemoryDecoder(nn.Module):
                 stored = staging.keys(index, block.prepare_memory(layer_input))
             else:
                 stored = memory.layer(index)
-            views = block(views, pos, stored, attn_mask, B)
+            views = block(views, pos, stored, mask_of(index), B)
             if keep_all is not None:
                 for g, x in enumerate(views):
                     keep_all[g].append(x.reshape(B, groups[g].tokens.shape[1], *x.shape[1:]))
@@ -305,6 +347,8 @@ class MemoryDecoder(nn.Module):
         if update:
             final = self._feedback(new_layer_inputs)
             new_tokens = [block.prepare_memory(t) for block, t in zip(self.blocks_dec, final)]
+            if self.correspondence_bias is not None:
+                new_tokens.append(new_descriptors)  # the last memory "layer"
             if not replay:
                 labels = (view_of_token + memory.num_images).expand(B, -1)
                 out_memory = staging.commit(new_tokens, labels, num_views)

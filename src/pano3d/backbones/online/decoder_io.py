@@ -18,12 +18,14 @@ from pano3d.backbones.online.memory import Memory
 class DecoderGroup:
     """One group of views sharing an image size.
 
-    tokens: (B, n, N, D_enc) encoder tokens; pos: (B, n, N, 2) int64 (y, x); image_size: (H, W).
+    tokens: (B, n, N, D_enc) encoder tokens; pos: (B, n, N, 2) int64 (y, x); image_size: (H, W);
+    descriptors: only for a decoder with a correspondence bias.
     """
 
     tokens: torch.Tensor
     pos: torch.Tensor
     image_size: tuple[int, int]
+    descriptors: torch.Tensor | None = None  # (B, n, N, D_desc): the correspondence bias's cells
 
 
 @dataclass

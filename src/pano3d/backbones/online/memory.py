@@ -43,11 +43,17 @@ class Memory:
 
     @classmethod
     def empty(
-        cls, num_layers: int, batch_size: int, token_dim: int, device=None, dtype: torch.dtype = torch.float32
+        cls,
+        num_layers: int,
+        batch_size: int,
+        token_dim: int,
+        device=None,
+        dtype: torch.dtype = torch.float32,
+        layer_dims: list[int] | None = None,
     ) -> Memory:
-        buffers = [
-            torch.zeros(batch_size, 0, token_dim, device=device, dtype=dtype) for _ in range(num_layers)
-        ]
+        """layer_dims: per-layer widths where they differ from `token_dim` (an extra stored layer)."""
+        dims = layer_dims or [token_dim] * num_layers
+        buffers = [torch.zeros(batch_size, 0, d, device=device, dtype=dtype) for d in dims]
         labels = torch.zeros(batch_size, 0, dtype=torch.int64, device=device)
         return cls(buffers, labels)
 

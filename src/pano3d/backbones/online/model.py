@@ -61,6 +61,7 @@ class OnlineBackbone(nn.Module):
             RoPE2D(config.rope_base, config.rope_f0),
             feedback=config.feedback,
             memory_mode=config.memory_mode,
+            correspondence_bias=config.correspondence_bias,
         )
         # hybrid encoder tokens (off by default; pano3d.backbones.image_tokens says why)
         self.image_tokens = ImageTokens(config.enc_embed_dim) if config.image_tokens else None
@@ -88,13 +89,21 @@ class OnlineBackbone(nn.Module):
         flat = images.reshape(B * N, 3, H, W)
         tokens, pos = in_frame_streams(self.encoder, flat)
         p = self.patch_size
+        descriptors = None
         if self.image_tokens is not None:
-            tokens = tokens + self.image_tokens((flat + 1.0) * 0.5, (H // p, W // p)).to(tokens.dtype)
+            grid = (H // p, W // p)
+            if self.config.correspondence_bias:
+                added, descriptors = self.image_tokens((flat + 1.0) * 0.5, grid, descriptors=True)
+                descriptors = descriptors.reshape(B, N, *descriptors.shape[1:])
+            else:
+                added = self.image_tokens((flat + 1.0) * 0.5, grid)
+            tokens = tokens + added.to(tokens.dtype)
         return EncoderOutput(
             tokens=tokens.reshape(B, N, *tokens.shape[1:]),
             pos=pos.reshape(B, N, *pos.shape[1:]),
             grid=(H // p, W // p),
             image_size=(H, W),
+            descriptors=descriptors,
         )
 
     # ---------------------------------------------------------------- decoder, clean API
@@ -176,11 +185,12 @@ class OnlineBackbone(nn.Module):
 def select_views(enc: EncoderOutput, views: slice | Sequence[int]) -> EncoderOutput:
     """The views `views` (a slice or indices along N) of an EncoderOutput."""
     index = views if isinstance(views, slice) else list(views)
-    return EncoderOutput(enc.tokens[:, index], enc.pos[:, index], enc.grid, enc.image_size)
+    descriptors = enc.descriptors[:, index] if enc.descriptors is not None else None
+    return EncoderOutput(enc.tokens[:, index], enc.pos[:, index], enc.grid, enc.image_size, descriptors)
 
 
 def _group(enc: EncoderOutput) -> DecoderGroup:
-    return DecoderGroup(enc.tokens, enc.pos, enc.image_size)
+    return DecoderGroup(enc.tokens, enc.pos, enc.image_size, enc.descriptors)
 
 
 def load_online_backbone(path: str | Path, device: str | torch.device = "cpu") -> OnlineBackbone:

@@ -27,7 +27,8 @@ def select_views(groups: list[DecoderGroup], views: slice) -> ViewRange:
         n = group.tokens.shape[1]
         lo, hi = max(views.start, start) - start, min(views.stop, start + n) - start
         if hi > lo:
-            out.append((g, DecoderGroup(group.tokens[:, lo:hi], group.pos[:, lo:hi], group.image_size)))
+            desc = group.descriptors[:, lo:hi] if group.descriptors is not None else None
+            out.append((g, DecoderGroup(group.tokens[:, lo:hi], group.pos[:, lo:hi], group.image_size, desc)))
         start += n
     return out
 
@@ -95,6 +96,7 @@ class ViewChunks:
         staging: MemoryAppend,
         index: int,
     ) -> tuple[list[list[torch.Tensor]], torch.Tensor]:
+        """attn_mask: bool (Nq, Nm), or float (B, heads, Nq, Nm) with the correspondence bias."""
         """One update layer in streams, on `split` views and positions -> (updated view chunks,
         this layer's input (B, sum N, D))."""
         inputs = [concat_views(chunk, batch_size) for chunk in view_chunks]
@@ -104,7 +106,10 @@ class ViewChunks:
 
         def update(job):
             chunk, chunk_pos, rows_of_chunk = job
-            mask = attn_mask[rows_of_chunk] if attn_mask is not None else None
+            if attn_mask is None:
+                mask = None
+            else:
+                mask = attn_mask[rows_of_chunk] if attn_mask.dim() == 2 else attn_mask[:, :, rows_of_chunk]
             return block(chunk, chunk_pos, stored, mask, batch_size)
 
         return run_streams(update, jobs), torch.cat(inputs, dim=1)
