@@ -98,6 +98,8 @@ def test_a_run_switches_them_on_over_a_folder_without_them(tmp_path):
     task = Pano3DTask(Pano3DTaskConfig(init_from=str(folder), model_overrides=override, **options))
     grown = task.build_model().model
     assert grown.config.backbone_config["image_tokens"] == "efficientnet_lite0"
+    for name, value in first.head.state_dict().items():  # the same head config: the head is kept too
+        torch.testing.assert_close(grown.head.state_dict()[name], value, rtol=0, atol=0)
     state = grown.backbone.state_dict()
     for name, value in first.backbone.state_dict().items():  # the folder's trained backbone is kept
         torch.testing.assert_close(state[name], value, rtol=0, atol=0)

@@ -279,6 +279,9 @@ class Pano3DTask:
             return source, set(source.head.state_dict())
         model = Pano3D(wanted)
         _load_backbone_adding(model.backbone, source.backbone.state_dict())
+        if source.config.head == cfg.head:  # only the backbone gained modules: the head is the folder's
+            model.head.load_state_dict(source.head.state_dict())
+            return model, set(source.head.state_dict())
         kept: set[str] = set()
         if self.config.init_head == "matching":
             target, available = model.head.state_dict(), source.head.state_dict()
