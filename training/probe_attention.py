@@ -46,8 +46,10 @@ def attention_maps(model: Pano3D, images: torch.Tensor) -> list[torch.Tensor]:
         q = module.projq(query).reshape(B, Nq, h, D // h).transpose(1, 2)
         k = key.reshape(B, key.shape[1], h, D // h).transpose(1, 2).to(q.dtype)
         logits = q @ k.transpose(-1, -2) / (D // h) ** 0.5
-        if mask is not None:
+        if mask is not None and mask.dtype == torch.bool:
             logits = logits.masked_fill(~mask, float("-inf"))
+        elif mask is not None:  # the correspondence bias: beta * cos, -inf where blocked
+            logits = logits + mask
         captured.append(logits.softmax(-1).mean(1)[0])
 
     blocks = model.backbone.decoder.blocks_dec
