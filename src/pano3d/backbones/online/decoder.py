@@ -30,6 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pano3d.backbones.image_tokens import DESCRIPTOR_DIM
 from pano3d.backbones.online.decoder_io import DecoderGroup, DecoderOutput, concat_views, split_views
 from pano3d.backbones.online.memory import Memory, MemoryAppend
 from pano3d.backbones.online.pointmap_head import LinearPointmapHead
@@ -213,8 +214,6 @@ class MemoryDecoder(nn.Module):
     def empty_memory(self, batch_size: int, device=None, dtype: torch.dtype = torch.float32) -> Memory:
         if self.correspondence_bias is None:
             return Memory.empty(self.depth, batch_size, self.memory_dim, device=device, dtype=dtype)
-        from pano3d.backbones.image_tokens import DESCRIPTOR_DIM
-
         dims = [self.memory_dim] * self.depth + [DESCRIPTOR_DIM]
         return Memory.empty(
             len(dims), batch_size, self.memory_dim, device=device, dtype=dtype, layer_dims=dims
