@@ -210,7 +210,7 @@ def test_features_on_full_size_originals_refine_on_the_prediction_grid(scene):
 def test_frames_whose_depth_scale_disagrees_leave_the_registered_set():
     # 8 identity cameras see 60 points each; frames 5-7's model depth is 3x too small, as if the
     # refinement had fallen into two parts at different scales: they are not registered
-    from pano3d.refine.refine import consistent_depth_scales
+    from pano3d.refine.refine import consistent_depth_scales, view_depth_fits
     from pano3d.refine.sparse import SparseScene, project
     from pano3d.refine.tracks import Tracks
 
@@ -227,6 +227,11 @@ def test_frames_whose_depth_scale_disagrees_leave_the_registered_set():
     tracks = Tracks(track, frame, np.arange(len(track)), np.stack([col, row], 1).astype(float))
     scene = SparseScene(K, poses, tracks, xyz, np.ones(num, bool))
     options = RefineOptions(min_track_points=20)
-    assert consistent_depth_scales(scene, depth, options).tolist() == [True] * 5 + [False] * 3
+
+    def consistent(depth):
+        scale, _ = view_depth_fits(scene, depth, options)
+        return consistent_depth_scales(scale, scene.registered, options.max_depth_scale_spread)
+
+    assert consistent(depth).tolist() == [True] * 5 + [False] * 3
     depth[frame, row, col] = z  # one scale: all kept
-    assert consistent_depth_scales(scene, depth, options).all()
+    assert consistent(depth).all()

@@ -78,22 +78,9 @@ class CnnAttention:
         self.temperature = temperature
 
     def maps(self, images: torch.Tensor) -> list[torch.Tensor]:
-        from pano3d.backbones.image_tokens import _STRIDES, _resized
-
         H, W = images.shape[-2:]
-        grid = (H // 16, W // 16)
         with torch.no_grad():
-            maps = self.tokens.net(images[0])
-            cells = torch.cat(
-                [
-                    torch.nn.functional.adaptive_avg_pool2d(maps[s], grid)
-                    if s == 8
-                    else _resized(maps[s], grid)
-                    for s in _STRIDES
-                ],
-                1,
-            )
-        f = torch.nn.functional.normalize(cells.flatten(2).transpose(1, 2), dim=-1)
+            _, f = self.tokens(images[0], (H // 16, W // 16), descriptors=True)  # unit-norm cells
         return [(f[1] @ f[0].T / self.temperature).softmax(-1)]
 
 

@@ -193,7 +193,8 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
     scene = only_registered(scene, registered, P0, K0)
     used = inliers & registered[tracks.frame]
     final = scene.with_tracks(used)
-    consistent = consistent_depth_scales(final, depth, options)
+    fits = view_depth_fits(final, depth, options)
+    consistent = consistent_depth_scales(fits[0], final.registered, options.max_depth_scale_spread)
     if not consistent[registered].all():
         registered &= consistent
         if registered.sum() < 2:
@@ -204,6 +205,7 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
         scene = only_registered(scene, registered, P0, K0)
         used = inliers & registered[tracks.frame]
         final = scene.with_tracks(used)
+        fits = view_depth_fits(final, depth, options)
     before = SparseScene(K0, P0, final.tracks, triangulate(final.tracks, P0, K0), np.ones(num, bool))
     report.error_before = mean_error(observation_errors(before))
     errors = observation_errors(final)
@@ -217,7 +219,7 @@ def _refine(prediction: Prediction, options: RefineOptions, report: RefineReport
             f"bundle adjustment did not lower the reprojection error ({report.error_before:.2f} -> "
             f"{report.error_after:.2f} px)"
         )
-    return rebuild(prediction, final, depth, options)
+    return rebuild(prediction, final, depth, fits)
 
 
 def only_registered(
@@ -233,18 +235,23 @@ def only_registered(
     )
 
 
-def consistent_depth_scales(scene: SparseScene, depth: np.ndarray, options: RefineOptions) -> np.ndarray:
-    """(N,) bool: the registered frames whose depth scale onto the scene's points lies within
-    `max_depth_scale_spread` of the registered frames' median (unregistered frames: True)."""
-    scale, _ = depth_fits(
-        scene, depth, np.isfinite(observation_errors(scene)), options.min_track_points, options.depth_shift
-    )
+def view_depth_fits(
+    scene: SparseScene, depth: np.ndarray, options: RefineOptions
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-view (scale (N,), shift (N,)) of the model's depth onto the scene's inlier points (relift)."""
+    inlier = np.isfinite(observation_errors(scene))  # `scene` holds the inlier observations only
+    return depth_fits(scene, depth, inlier, options.min_track_points, options.depth_shift)
+
+
+def consistent_depth_scales(scale: np.ndarray, registered: np.ndarray, max_spread: float) -> np.ndarray:
+    """(N,) bool: the registered frames whose depth scale (N,) lies within `max_spread` of the
+    registered frames' median (unregistered frames: True)."""
     ok = np.ones(len(scale), bool)
-    fitted = scene.registered & (scale > 0)
+    fitted = registered & (scale > 0)
     if fitted.sum() < 2:
         return ok
     spread = np.abs(np.log(np.where(fitted, scale, 1.0) / np.median(scale[fitted])))
-    ok[scene.registered] = (spread <= np.log(options.max_depth_scale_spread))[scene.registered]
+    ok[registered] = (spread <= np.log(max_spread))[registered]
     return ok
 
 
@@ -322,14 +329,12 @@ def matching_image_size(shape: tuple[int, int], max_side: int) -> tuple[int, int
 
 
 def rebuild(
-    prediction: Prediction, scene: SparseScene, depth: np.ndarray, options: RefineOptions
+    prediction: Prediction, scene: SparseScene, depth: np.ndarray, fits: tuple[np.ndarray, np.ndarray]
 ) -> Prediction:
-    """The prediction on the scene's cameras: depth fitted per view, points re-lifted, segment
-    extents recomputed, measured tracks attached."""
-    errors = observation_errors(scene)  # `scene` holds the inlier observations only
-    scale, offset = depth_fits(
-        scene, depth, np.isfinite(errors), options.min_track_points, options.depth_shift
-    )
+    """The prediction on the scene's cameras: depth fitted per view (`fits`: `view_depth_fits`),
+    points re-lifted, segment extents recomputed, measured tracks attached."""
+    errors = observation_errors(scene)
+    scale, offset = fits
     points, new_depth = relift(
         depth, prediction.points, scene.camera_poses, scene.intrinsics, scene.registered, scale, offset
     )
