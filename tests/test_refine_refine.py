@@ -92,6 +92,18 @@ def test_cameras_far_off_register_through_incremental_mapping(scene):
     assert np.abs(focal_error).max() < 0.03
 
 
+def test_mapper_registers_every_frame_of_a_small_frame_sequence():
+    # frames of 160 x 120 pixels give a few hundred features each: with COLMAP's 30 2D-3D inliers
+    # per registration the mapper stopped after 7 of these 16 frames (mapping.pose_inliers)
+    scene = make_scene(5, frames=16, size=(160, 120))
+    K, poses = identity_cameras(scene, 0.6)
+    prediction = scene_prediction(scene, K, poses)
+    out, report = refine_prediction(prediction, RefineOptions(matcher="sift"))
+    assert report.method == "incremental mapping" and report.registered == 16, report.summary()
+    errors = relative_rotation_errors(out.camera_poses.astype(np.float64), scene.camera_poses)
+    assert errors.max() < 2.0
+
+
 def test_sift_fallback_refines_without_learned_weights(scene):
     K, poses = perturbed_cameras(scene, (3.0, 6.0), 1.1, seed=SEED + 1)
     prediction = scene_prediction(scene, K, poses)
@@ -235,3 +247,14 @@ def test_frames_whose_depth_scale_disagrees_leave_the_registered_set():
     assert consistent(depth).tolist() == [True] * 5 + [False] * 3
     depth[frame, row, col] = z  # one scale: all kept
     assert consistent(depth).all()
+
+
+def test_pose_inlier_threshold_follows_the_feature_count():
+    from pano3d.refine.mapping import pose_inliers
+
+    def frames(count: int) -> list[np.ndarray]:
+        return [np.zeros((count, 2))] * 3
+
+    assert pose_inliers(frames(400)) == 15  # small frames: the floor
+    assert pose_inliers(frames(1320)) == 20
+    assert pose_inliers(frames(8000)) == 30  # photos: COLMAP's own default

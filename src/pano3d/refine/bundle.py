@@ -17,6 +17,9 @@ from pano3d.refine.matching import COLMAP_PIXEL_CENTRE
 from pano3d.refine.sparse import SparseScene, observation_errors, triangulate
 
 ROUNDS = 3
+# Ceres' own default; COLMAP sets 0 (never stop on the cost), so most solves ran the full 100
+# iterations for the last 1e-6 of the cost (docs/performance.md section 10)
+FUNCTION_TOLERANCE = 1e-6
 
 
 def focal_of(intrinsics: np.ndarray) -> np.ndarray:
@@ -115,6 +118,7 @@ def bundle_adjust(
     options.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
     options.ceres.loss_function_scale = 1.0
     options.ceres.solver_options.max_num_iterations = iterations
+    options.ceres.solver_options.function_tolerance = FUNCTION_TOLERANCE
     options.ceres.solver_options.num_threads = 1
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.images:

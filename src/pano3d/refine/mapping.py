@@ -38,6 +38,12 @@ from pano3d.refine.tracks import Tracks
 PRIOR_FACTORS = (0.6, 1.6)  # tried around the model's focal
 COLMAP_PRIOR = 1.2  # x the long side: COLMAP's focal prior for an image without EXIF data
 DISTINCT_PRIORS = 1.1
+# 2D-3D inliers the mapper needs to register a frame: COLMAP's 30 is made for photos with thousands
+# of features; frames matched at a few hundred pixels have a few hundred, and 30 stopped the mapper
+# half-way through a 24-frame sequence whose every frame the adjustment from the model registers.
+# So 1.5 % of a frame's features (median over the frames), within [15, 30] (docs/refine.md step 5)
+POSE_INLIERS_PER_FEATURE = 0.015
+POSE_INLIERS_RANGE = (15, 30)
 
 
 @dataclass
@@ -62,6 +68,13 @@ def focal_priors(intrinsics: np.ndarray, size: tuple[int, int]) -> list[float]:
         if all(max(candidate / p, p / candidate) > DISTINCT_PRIORS for p in priors):
             priors.append(candidate)
     return priors
+
+
+def pose_inliers(keypoints: list[np.ndarray]) -> int:
+    """The mapper's minimum 2D-3D inliers to register a frame, from the frames' feature counts."""
+    low, high = POSE_INLIERS_RANGE
+    features = float(np.median([len(k) for k in keypoints]))
+    return int(np.clip(round(POSE_INLIERS_PER_FEATURE * features), low, high))
 
 
 def map_cameras(
@@ -143,25 +156,18 @@ def incremental_mapping(
                     image_id, (np.asarray(keypoints[i]) + COLMAP_PIXEL_CENTRE).astype(np.float32)
                 )
             cameras = {cid: db.read_camera(cid) for cid in set(camera_ids)}
-            geometry_options = pycolmap.TwoViewGeometryOptions()
-            geometry_options.compute_relative_pose = True
-            geometries = {}
             for (i, j), matches in pair_matches.items():
                 if not len(matches):
                     continue
                 m = matches.astype(np.uint32)
                 db.write_matches(i + 1, j + 1, m)
-                # COLMAP's own two-view geometry (E / F / H, relative pose) for the mapper's start
-                geometry = pycolmap.estimate_two_view_geometry(
-                    cameras[camera_ids[i]],
-                    np.asarray(keypoints[i], np.float64) + COLMAP_PIXEL_CENTRE,
-                    cameras[camera_ids[j]],
-                    np.asarray(keypoints[j], np.float64) + COLMAP_PIXEL_CENTRE,
-                    m,
-                    geometry_options,
-                )
+                # the matches passed the fundamental-matrix RANSAC (`verify`): stored as they are (the
+                # mapper estimates its initial pair's geometry itself; estimating E / F / H of every
+                # pair again here took as long as the mapping, docs/performance.md section 10)
+                geometry = pycolmap.TwoViewGeometry()
+                geometry.config = pycolmap.TwoViewGeometryConfiguration.UNCALIBRATED
+                geometry.inlier_matches = m
                 db.write_two_view_geometry(i + 1, j + 1, geometry)
-                geometries[(i, j)] = geometry
         options = pycolmap.IncrementalPipelineOptions()
         options.multiple_models = False
         options.extract_colors = False
@@ -174,6 +180,7 @@ def incremental_mapping(
         options.ba_refine_extra_params = False
         options.mapper.init_min_num_inliers = 50
         options.mapper.init_min_tri_angle = 1.0
+        options.mapper.abs_pose_min_num_inliers = pose_inliers(keypoints)
         (Path(tmp) / "images").mkdir()
         (Path(tmp) / "out").mkdir()
         reconstructions = pycolmap.incremental_mapping(
@@ -181,15 +188,36 @@ def incremental_mapping(
         )
     rec = max(reconstructions.values(), key=lambda r: r.num_reg_images(), default=None)
     if rec is None or rec.num_reg_images() < 2:
-        return two_view_start(geometries, tracks, K)
+        return two_view_start(keypoints, pair_matches, cameras, camera_ids, tracks, K)
     return _scene_from_mapper(rec, tracks, K, num)
 
 
-def two_view_start(geometries: dict, tracks: Tracks, intrinsics: np.ndarray) -> SparseScene | None:
-    """The pair with the most inliers of a calibrated two-view geometry (relative pose known), at
-    unit baseline, its points triangulated; other frames unregistered. None without such a pair."""
+def two_view_start(
+    keypoints: list[np.ndarray],
+    pair_matches: dict[tuple[int, int], np.ndarray],
+    cameras: dict,
+    camera_ids: list[int],
+    tracks: Tracks,
+    intrinsics: np.ndarray,
+) -> SparseScene | None:
+    """The pair with the most inliers of a calibrated two-view geometry (COLMAP's, relative pose
+    known; `cameras`: pycolmap cameras by id, `camera_ids` (N,) each frame's), at unit baseline,
+    its points triangulated; other frames unregistered. None without such a pair."""
     import pycolmap
 
+    options = pycolmap.TwoViewGeometryOptions()
+    options.compute_relative_pose = True
+    geometries = {}
+    for (i, j), matches in pair_matches.items():
+        if len(matches):
+            geometries[(i, j)] = pycolmap.estimate_two_view_geometry(
+                cameras[camera_ids[i]],
+                np.asarray(keypoints[i], np.float64) + COLMAP_PIXEL_CENTRE,
+                cameras[camera_ids[j]],
+                np.asarray(keypoints[j], np.float64) + COLMAP_PIXEL_CENTRE,
+                matches.astype(np.uint32),
+                options,
+            )
     calibrated = [
         (len(g.inlier_matches), pair)
         for pair, g in geometries.items()
