@@ -12,6 +12,11 @@ about correspondence: depth and the pose solver are exact. Reported per GT rotat
 median share of correct matches, RRA@15 of the probe's rotation. This is the probe issue 27 asks
 for before any correspondence features enter the encoder tokens.
 
+`--depth model` lifts the matched cells with a model's own per-view depth and intrinsics instead
+(`pano3d.predict` on each scene, `--model`; the RANSAC fits a similarity, as the views' depth
+scales may differ): what cameras solved from these correspondences on the model's geometry
+would get, with nothing of the ground truth but the score.
+
 Features (frozen):
 - `encoder`: the patch tokens of a Pano3D model's online encoder (stride 16; `--model`);
 - `imagenet` / `random`: EfficientNet-Lite0 stride-8, 16 and 32 maps at stride 8
@@ -76,21 +81,24 @@ def kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def ransac_rotation(
-    a: np.ndarray, b: np.ndarray, threshold: float, rng: np.random.Generator
+    a: np.ndarray, b: np.ndarray, threshold: float, rng: np.random.Generator, similarity: bool = False
 ) -> np.ndarray | None:
-    """Relative rotation from 3D-3D pairs (n, 3) by RANSAC over rigid fits; None under 3 pairs."""
+    """Relative rotation from 3D-3D pairs (n, 3) by RANSAC over rigid (or similarity: b = s R a +
+    t) fits; None under 3 pairs."""
     if len(a) < 3:
         return None
     best, best_count = None, -1
     for _ in range(256):
         pick = rng.choice(len(a), 3, replace=False)
         r = kabsch(a[pick], b[pick])
-        t = b[pick].mean(0) - a[pick].mean(0) @ r.T
-        count = int((np.linalg.norm(a @ r.T + t - b, axis=1) < threshold).sum())
+        a0, b0 = a[pick] - a[pick].mean(0), b[pick] - b[pick].mean(0)
+        s = float(np.sum(b0 * (a0 @ r.T)) / max(np.sum(a0 * a0), 1e-12)) if similarity else 1.0
+        t = b[pick].mean(0) - s * a[pick].mean(0) @ r.T
+        count = int((np.linalg.norm(s * a @ r.T + t - b, axis=1) < threshold).sum())
         if count > best_count:
-            best, best_count = (r, t), count
-    r, t = best
-    inliers = np.linalg.norm(a @ r.T + t - b, axis=1) < threshold
+            best, best_count = (r, s, t), count
+    r, s, t = best
+    inliers = np.linalg.norm(s * a @ r.T + t - b, axis=1) < threshold
     return kabsch(a[inliers], b[inliers]) if inliers.sum() >= 3 else r
 
 
@@ -132,7 +140,17 @@ def mutual_nn(fa: torch.Tensor, fb: torch.Tensor) -> tuple[np.ndarray, np.ndarra
     return torch.nonzero(keep).flatten().numpy(), ab[keep].numpy()
 
 
-def probe_scene(folder: Path, features: Callable, every: int, rng: np.random.Generator) -> list[dict]:
+def model_geometry(model, reads: list[dict]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per frame (depth (h, w), intrinsics (3, 3)) predicted by `model` on the frames together."""
+    import pano3d
+
+    prediction = pano3d.predict(model, [r["rgb"] for r in reads])
+    return [(prediction.depth[i], prediction.intrinsics[i]) for i in range(len(reads))]
+
+
+def probe_scene(
+    folder: Path, features: Callable, every: int, rng: np.random.Generator, model=None
+) -> list[dict]:
     files = SceneFiles(folder)
     frames = files.frames[::every]
     reads = [files.read(f, ("rgb", "depth", "intrinsics", "pose")) for f in frames]
@@ -140,6 +158,9 @@ def probe_scene(folder: Path, features: Callable, every: int, rng: np.random.Gen
     with torch.no_grad():
         maps = torch.cat([features(images[i : i + 8]) for i in range(0, len(images), 8)])
     grid = tuple(maps.shape[-2:])
+    lifts = (
+        [(r["depth"], r["intrinsics"]) for r in reads] if model is None else model_geometry(model, reads)
+    )
     rows = []
     for i in range(len(reads)):
         for j in range(i + 1, len(reads)):
@@ -159,9 +180,10 @@ def probe_scene(folder: Path, features: Callable, every: int, rng: np.random.Gen
                 & (np.abs(landing[a] % w - b % w) <= 1)
                 & (landing[a] >= 0)
             )
-            valid = np.isfinite(pi[a]).all(1) & np.isfinite(pj[b]).all(1)
-            threshold = 0.05 * float(np.nanmedian(pi[:, 2]))
-            r = ransac_rotation(pi[a][valid], pj[b][valid], threshold, rng)
+            qi, qj = (cell_points(*lifts[i], grid), cell_points(*lifts[j], grid)) if model else (pi, pj)
+            valid = np.isfinite(qi[a]).all(1) & np.isfinite(qj[b]).all(1)
+            threshold = 0.05 * float(np.nanmedian(qj[:, 2]))
+            r = ransac_rotation(qi[a][valid], qj[b][valid], threshold, rng, similarity=model is not None)
             error = 180.0 if r is None else float(rotation_angle_deg(r.T @ rel[:3, :3]))
             rows.append(
                 {
@@ -202,6 +224,9 @@ def main() -> None:
     parser.add_argument("--model", default="pano3d-synth-small", help="for --features encoder")
     parser.add_argument("--every", type=int, default=2, help="use every n-th frame")
     parser.add_argument("--max-scenes", type=int, default=None)
+    parser.add_argument(
+        "--depth", choices=("gt", "model"), default="gt", help="lift matches with GT or --model's depth"
+    )
     args = parser.parse_args()
     torch.manual_seed(0)
     makers = {
@@ -211,14 +236,24 @@ def main() -> None:
         "imagenet16": imagenet16_features,
         "xfeat": xfeat_features,
     }
+    model = None
+    if args.depth == "model":
+        from pano3d.inference.loading import load_model
+
+        model = load_model(args.model)
     for name in args.features:
         start = time.time()
         features = makers[name]()
         rng = np.random.default_rng(0)
         rows = []
         for folder in list_scene_folders(Path(args.scenes))[: args.max_scenes]:
-            rows += probe_scene(folder, features, args.every, rng)
-        summary = {"features": name, **summarize(rows), "seconds": round(time.time() - start, 1)}
+            rows += probe_scene(folder, features, args.every, rng, model)
+        summary = {
+            "features": name,
+            "depth": args.depth,
+            **summarize(rows),
+            "seconds": round(time.time() - start, 1),
+        }
         print(json.dumps(summary), flush=True)
 
 
