@@ -9,7 +9,7 @@ per-view depth AbsRel of each run against the ground truth (median-scaled, perce
 each run against the ground truth, and both run times (interleaved with the load average).
 
     python benchmarks/bf16_segmentation.py [--model pano3d-synth-small] [--scenes 3] \
-        [--precision bf16|int8] -o benchmarks/results/bf16_segmentation.json
+        [--precision bf16|int8] [--cameras auto|pointmaps|matches] -o RESULT.json
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 from pano3d.utils.machine import machine_info
 
 
-def compare_scene(model, scene, precision_names=("fp32", "bf16")) -> dict:
+def compare_scene(model, scene, precision_names=("fp32", "bf16"), cameras: str = "auto") -> dict:
     from pano3d.eval.depth import per_view_depth_metrics
     from pano3d.eval.semantic import evaluate_labels
     from pano3d.geometry.outliers import scene_sphere
@@ -34,7 +34,7 @@ def compare_scene(model, scene, precision_names=("fp32", "bf16")) -> dict:
     runs, seconds, load = {}, {}, {}
     for precision in precision_names:
         start = time.perf_counter()
-        options = PredictOptions(precision=precision, progress=False)
+        options = PredictOptions(precision=precision, progress=False, cameras=cameras)
         runs[precision] = Predictor(model, options).predict(list(scene.images))
         seconds[precision] = time.perf_counter() - start
         load[precision] = os.getloadavg()[0]
@@ -83,6 +83,13 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=1, help="demo scenes 0 .. N-1")
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--precision", choices=("bf16", "int8"), default="bf16")
+    parser.add_argument(
+        "--cameras",
+        choices=("auto", "pointmaps", "matches"),
+        default="auto",
+        help="the prediction's cameras (auto: the model folder's; pointmaps: the network's own, which "
+        "isolates the precision's effect on the network's outputs from the camera solver's)",
+    )
     parser.add_argument("-o", "--output", default="benchmarks/results/bf16_segmentation.json")
     args = parser.parse_args()
     import torch
@@ -103,7 +110,7 @@ def main() -> None:
         scene = generate_scene(
             scene_seed(DEMO_SEED_BASE, index), frames=args.frames, size=(side, side), name=f"demo_{index:04d}"
         )
-        row = compare_scene(model, scene, ("fp32", low))
+        row = compare_scene(model, scene, ("fp32", low), args.cameras)
         rows.append(row)
         cells = [f"{100 * row['semantic_agreement']:.2f}%", f"{100 * row['instance_agreement']:.2f}%"]
         cells += [f"{row['points_rel_err_p99']:.1e}"]
@@ -117,6 +124,7 @@ def main() -> None:
         "machine": machine_info(),
         "model": args.model,
         "precision": low,
+        "cameras": args.cameras,
         "rows": rows,
         "load_average": os.getloadavg(),
     }

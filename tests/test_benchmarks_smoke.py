@@ -38,7 +38,10 @@ def test_bf16_leaves_the_demo_segmentation_unchanged(tmp_path):
     37.48 % (benchmarks/results/bf16_segmentation_avx2_v2_model.json; v1, whose output was mostly
     walls and floors, kept 99.90 %; docs/performance.md §9c)."""
     out = tmp_path / "s.json"
-    _run("bf16_segmentation.py", "--scenes", "1", "-o", str(out))
+    # the network's own cameras: the precision's effect on its outputs. With the shipped folder's
+    # cameras from matches the points differ more (p99 0.12 of the scene radius, measured in
+    # session 13): the RANSAC camera solver's own uncertainty, larger than bf16's (docs/performance.md §9c)
+    _run("bf16_segmentation.py", "--scenes", "1", "--cameras", "pointmaps", "-o", str(out))
     (row,) = json.loads(out.read_text())["rows"]
     assert row["semantic_agreement"] >= 0.98 and row["instance_agreement"] >= 0.985
     assert abs(row["miou2d"]["fp32"] - row["miou2d"]["bf16"]) <= 0.005

@@ -27,6 +27,10 @@ THRESHOLDS = {
 MIN_AGNOSTIC_AP25 = 0.22
 MIN_CONFIDENCE_AUROC = 0.58
 MAX_ABS_REL_PERCENT = 28.0
+# its cameras from matches (config "cameras": "matches"; session 13, the same 3 scenes): RRA@15 80.3 %,
+# RRA@30 93.1 %, AUC@30 17.3, ATE 13.95 % of the extent (its global pointmaps alone: RRA@15 ~25 %)
+MIN_CAMERAS = {"rra_15": 75.0, "rra_30": 88.0, "auc_30": 14.0}
+MAX_ATE_PERCENT = 17.0
 
 
 def test_shipped_folder_is_small_and_records_its_recipe():
@@ -42,6 +46,7 @@ def test_shipped_folder_is_small_and_records_its_recipe():
     assert model.default_resolution == 192 and model.config.backbone == "online"
     assert model.config.min_confidence > 1.0  # the confidence ranks points, so it filters some
     assert model.config.head.text_encoder == "minilm" and len(model.class_names) == 18
+    assert model.config.cameras == "matches"  # its global head does not register views
 
 
 @pytest.mark.slow
@@ -57,6 +62,10 @@ def test_metrics_on_fresh_held_out_scenes(tmp_path):
     assert aggregate["unite"]["instance_agnostic"]["ap25"] >= MIN_AGNOSTIC_AP25
     assert aggregate["iggt"]["confidence"]["auroc"] >= MIN_CONFIDENCE_AUROC
     assert aggregate["iggt"]["depth_abs_rel"] <= MAX_ABS_REL_PERCENT
+    cameras = aggregate["cameras"]
+    for key, threshold in MIN_CAMERAS.items():
+        assert cameras[key] >= threshold, (key, cameras[key])
+    assert cameras["ate_percent_of_extent"] <= MAX_ATE_PERCENT, cameras["ate_percent_of_extent"]
 
 
 @pytest.mark.slow

@@ -99,7 +99,7 @@ def _add_model_run_arguments(parser: argparse.ArgumentParser) -> None:
 
 _MODEL_ONLY = {"device": "--device", "precision": "--precision", "resolution": "--resolution",
                "max_pixels": "--max-pixels", "crop": "--crop", "refine": "--refine",
-               "refine_matcher": "--refine-matcher"}  # fmt: skip
+               "refine_matcher": "--refine-matcher", "cameras": "--cameras"}  # fmt: skip
 
 
 def _refuse_model_options(args: argparse.Namespace) -> None:
@@ -119,7 +119,11 @@ def _model_predictions(args: argparse.Namespace):
 
     check_device(args.device)
     options = PredictOptions(
-        progress=False, **runtime_options(args), refine=args.refine, refine_options=refine_options(args)
+        progress=False,
+        **runtime_options(args),
+        cameras=args.cameras,
+        refine=args.refine,
+        refine_options=refine_options(args),
     )
     options.validate()
     if args.refine:

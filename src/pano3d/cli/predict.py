@@ -107,7 +107,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_refine_arguments(parser: argparse.ArgumentParser) -> None:
-    """--refine and --refine-matcher (`refine_options` reads them), for predict and eval --model."""
+    """--cameras, --refine and --refine-matcher (`refine_options` reads the last two), for predict
+    and eval --model."""
+    parser.add_argument(
+        "--cameras",
+        choices=("auto", "pointmaps", "matches"),
+        default="auto",
+        help="where the cameras come from: the model's global pointmaps, image matches on its per-view "
+        "depth (docs/architecture.md), or auto (the model folder's recommendation; shipped model: matches)",
+    )
     parser.add_argument(
         "--refine",
         action="store_true",
@@ -142,6 +150,7 @@ def build_options(args: argparse.Namespace):
         progress=not args.quiet,
         postprocess=post,
         **runtime_options(args),
+        cameras=args.cameras,
         refine=args.refine,
         refine_options=refine_options(args),
     )

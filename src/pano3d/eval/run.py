@@ -35,6 +35,7 @@ from pano3d.eval.report import PROTOCOLS, build_report
 from pano3d.eval.scene import FrameSelection, select_frames
 from pano3d.inference.inputs import collect_inputs
 from pano3d.inference.loading import load_model, predict_frames
+from pano3d.inference.options import camera_source
 from pano3d.inference.predictor import PredictOptions, Predictor, refined
 from pano3d.model.fingerprint import model_folder_hash
 from pano3d.prediction import Prediction
@@ -60,6 +61,7 @@ class ModelPredictions:
         self._options = options or PredictOptions(progress=False, precision=EVAL_PRECISION)
         self._predictor: Predictor | None = None
         self._precisions: list[str] = []  # the "precision NAME on DEVICE" note of each prediction
+        self._cameras: str | None = None  # where the cameras came from, resolved by the first prediction
 
     def provenance(self) -> dict:
         """What ran: the model (name, folder hash), device, precision requested and used, resolution."""
@@ -73,6 +75,7 @@ class ModelPredictions:
             "resolution": opts.resolution,
             "max_pixels": opts.max_pixels,
             "crop": opts.crop,
+            "cameras": self._cameras or opts.cameras,
             "refine": asdict(opts.refine_options or RefineOptions()) if opts.refine else None,
         }
 
@@ -81,6 +84,7 @@ class ModelPredictions:
             self._model = load_model(self._model, self._options.device)
         if self._predictor is None:  # refined below, where a scene's refusal can be recorded
             self._predictor = Predictor(self._model, replace(self._options, refine=False))
+            self._cameras = camera_source(self._options, self._predictor.runner)
         if not (Path(scene_dir) / "color").is_dir():
             raise UserError(f"{scene_dir}: no color/ folder with the frames to predict on")
         files = SceneFiles(scene_dir)  # the frames evaluation scores, in its order

@@ -13,6 +13,7 @@ from pano3d.prediction import resolve_min_confidence
 from pano3d.refine import RefineOptions
 
 Precision = Literal["auto", "fp32", "bf16", "int8"]
+CameraChoice = Literal["auto", "pointmaps", "matches"]
 
 
 @dataclass
@@ -28,8 +29,12 @@ class PredictOptions:
       int8 linears, CPU) change outputs slightly and are opt-in.
     classes: a class set name or file replacing the model's classes (open vocabulary), or None.
     crop: centre-crop frames (online: to R x R) instead of resizing them whole (`inference.resize`).
+    cameras: "pointmaps" (each view's global pointmap fitted to its local one, the paper),
+      "matches" (solved from image matches on the per-view depth, `pano3d.inference.match_cameras`)
+      or "auto" (what the model folder recommends, `Pano3DConfig.cameras`; else "pointmaps").
+      Not in `--stream`, which keeps the model's.
     refine: bundle-adjust the cameras on image matches and re-lift the dense result on them
-      (`pano3d.refine`, docs/refine.md); refine_options: how (None = `RefineOptions()`).
+      (`pano3d.refine`, docs/refine.md; after `cameras`); refine_options: how (None = `RefineOptions()`).
     """
 
     keyframes: int = 20
@@ -43,6 +48,7 @@ class PredictOptions:
     progress: bool = True
     crop: bool = False
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
+    cameras: CameraChoice = "auto"
     refine: bool = False
     refine_options: RefineOptions | None = None
 
@@ -53,6 +59,8 @@ class PredictOptions:
             raise UserError(f"--render-chunk must be >= 1, got {self.render_chunk}")
         if self.resolution is not None and not 16 <= self.resolution <= 4096:
             raise UserError(f"--resolution must be between 16 and 4096 pixels, got {self.resolution}")
+        if self.cameras not in ("auto", "pointmaps", "matches"):
+            raise UserError(f"--cameras must be auto, pointmaps or matches, got {self.cameras!r}")
         if not 14 * 14 <= self.max_pixels <= 50_000_000:
             raise UserError(f"--max-pixels must be between 196 and 50,000,000, got {self.max_pixels}")
 
@@ -68,6 +76,12 @@ def postprocess_for(
     threshold = resolve_min_confidence(options.postprocess.min_confidence, recommended)
     config = replace(options.postprocess, min_confidence=threshold, device=options.device)
     return replace(config, object_threshold=1.0) if geometry_only else config
+
+
+def camera_source(options: PredictOptions, runner) -> str:
+    """Where a run's cameras come from: `options.cameras`, "auto" resolved by the model folder's
+    recommendation (`runner.recommended_cameras`)."""
+    return runner.recommended_cameras if options.cameras == "auto" else options.cameras
 
 
 @dataclass

@@ -31,7 +31,8 @@ from pano3d.backbones.online.loop import frame_chunks, run_online_loop
 from pano3d.errors import UserError
 from pano3d.inference.chunks import GeometryChunk, chunk_geometry, replaced_note
 from pano3d.inference.inputs import InputFrames, collect_inputs
-from pano3d.inference.options import PredictOptions, postprocess_for
+from pano3d.inference.match_cameras import with_match_cameras
+from pano3d.inference.options import PredictOptions, camera_source, postprocess_for
 from pano3d.inference.postprocess import ModelOutputs
 from pano3d.inference.resize import prepare_frames
 from pano3d.inference.runner import KeyState
@@ -144,6 +145,8 @@ class Predictor:
         prediction = runner.sequence_prediction(
             accumulator.outputs(state), state, resized, list(names), notes, self.postprocess
         )
+        if camera_source(self.options, runner) == "matches":
+            prediction = with_match_cameras(prediction)
         return refined(prediction, self.options, images)
 
 

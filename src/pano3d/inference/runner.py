@@ -92,6 +92,7 @@ class Runner:
     text_encoder: str = ""
     text_template: str = "{}"
     recommended_min_confidence: float | None = None
+    recommended_cameras: str = "pointmaps"  # `Pano3DConfig.cameras` of the model folder
     geometry_only: bool = False  # a backbone-only folder: no trained segmentation head, no segments
 
     def target_size(self, height: int, width: int) -> tuple[int, int]:

@@ -37,6 +37,7 @@ class _Pano3DRunner(Runner):
         self.is_thing = np.asarray(model.thing_classes, bool)
         head = model.config.head
         self.recommended_min_confidence = model.config.min_confidence
+        self.recommended_cameras = model.config.cameras
         self.geometry_only = bool(getattr(model, "geometry_only", False))
         if self.geometry_only and options.classes:
             raise UserError(

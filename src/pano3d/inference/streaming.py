@@ -60,7 +60,7 @@ from pano3d.inference.cleanup import (
     usable,
 )
 from pano3d.inference.inputs import load_image
-from pano3d.inference.options import StreamOptions, postprocess_for
+from pano3d.inference.options import StreamOptions, camera_source, postprocess_for
 from pano3d.inference.resize import fit_frame, resize_notes
 from pano3d.inference.runner import Runner
 from pano3d.inference.runners import runner_for
@@ -240,6 +240,11 @@ def predict_stream_to_folder(
         notes += resize_notes(seen, size, predict.crop)
         notes += precision.notes + [f"precision {precision.name} on {runner.device}"]
         notes.append(runner.keyframe_note(num_keyframes, len(names)))
+        if camera_source(predict, runner) == "matches":
+            notes.append(
+                "cameras: the model's pointmaps (cameras from matches need the whole sequence, so --stream "
+                "keeps the model's; --refine corrects the keyframes)"
+            )
         if replaced:
             notes.append(replaced_note(replaced))
         if dropped:

@@ -28,6 +28,9 @@ ARCHITECTURE_OF_BACKBONE = {"online": "must3r", "all_to_all": "pi3"}
 BACKBONE_OF_ARCHITECTURE = {v: k for k, v in ARCHITECTURE_OF_BACKBONE.items()}
 
 
+CAMERA_SOURCES = ("pointmaps", "matches")
+
+
 @dataclass
 class Pano3DConfig:
     """The whole model.
@@ -39,6 +42,11 @@ class Pano3DConfig:
     freeze_decoder:  also freeze the geometry decoder and 3D heads (ablation; paper fine-tunes it).
     min_confidence:  the confidence threshold of exported point clouds recommended for these
                      weights (confidence scales differ between models); None = the library default.
+    cameras:         where predictions take their cameras from, recommended for these weights:
+                     "pointmaps" (the paper: each view's global pointmap fitted to its local one)
+                     or "matches" (solved from image matches on the per-view depth,
+                     `pano3d.inference.match_cameras`; for weights whose global head does not
+                     register views). `PredictOptions.cameras` overrides it.
     """
 
     backbone: BackboneKind = "online"
@@ -47,6 +55,7 @@ class Pano3DConfig:
     freeze_encoder: bool = True
     freeze_decoder: bool = False
     min_confidence: float | None = None
+    cameras: str = "pointmaps"
 
     def typed_backbone_config(self):
         """-> OnlineBackboneConfig | AllToAllBackboneConfig built (and validated) from `backbone_config`."""
@@ -65,6 +74,8 @@ class Pano3DConfig:
             raise UserError(f"config key 'backbone': {self.backbone!r}; allowed: online, all_to_all")
         self.typed_backbone_config()
         self.head.validate()
+        if self.cameras not in CAMERA_SOURCES:
+            raise UserError(f"config key 'cameras': {self.cameras!r}; allowed: {', '.join(CAMERA_SOURCES)}")
 
 
 def _backbone_dict(kind: str, preset: str) -> dict[str, Any]:
