@@ -15,7 +15,9 @@ for before any correspondence features enter the encoder tokens.
 `--depth model` lifts the matched cells with a model's own per-view depth and intrinsics instead
 (`pano3d.predict` on each scene, `--model`; the RANSAC fits a similarity, as the views' depth
 scales may differ): what cameras solved from these correspondences on the model's geometry
-would get, with nothing of the ground truth but the score.
+would get, with nothing of the ground truth but the score. Cells are lifted by
+`pano3d.geometry.match_cameras.cell_points` (since session 13; before, a copy here lifted them half
+a pixel off, which the docs/results.md table was measured with).
 
 Features (frozen):
 - `encoder`: the patch tokens of a Pano3D model's online encoder (stride 16; `--model`);
@@ -41,6 +43,7 @@ import torch.nn.functional as F
 
 from pano3d.data.reader import SceneFiles, list_scene_folders
 from pano3d.eval.cameras import rotation_angle_deg
+from pano3d.geometry.match_cameras import cell_points
 from pano3d.layers.efficientnet_lite import EfficientNetLite0, imagenet_lite0_state_dict
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -100,20 +103,6 @@ def ransac_rotation(
     r, s, t = best
     inliers = np.linalg.norm(s * a @ r.T + t - b, axis=1) < threshold
     return kabsch(a[inliers], b[inliers]) if inliers.sum() >= 3 else r
-
-
-def cell_points(depth: np.ndarray, k: np.ndarray, grid: tuple[int, int]) -> np.ndarray:
-    """Camera-frame 3D points (h*w, 3) of the grid's cell centres (NaN where the depth is 0)."""
-    h, w = grid
-    H, W = depth.shape
-    ys = ((np.arange(h) + 0.5) * H / h).astype(int).clip(0, H - 1)
-    xs = ((np.arange(w) + 0.5) * W / w).astype(int).clip(0, W - 1)
-    yy, xx = np.meshgrid(ys, xs, indexing="ij")
-    z = depth[yy, xx].astype(np.float64)
-    z[z <= 0] = np.nan
-    x = (xx + 0.5 - k[0, 2]) / k[0, 0] * z
-    y = (yy + 0.5 - k[1, 2]) / k[1, 1] * z
-    return np.stack([x, y, z], -1).reshape(-1, 3)
 
 
 def project_cells(
