@@ -197,3 +197,32 @@ def test_cli_stream_refine_writes_the_folder_and_warns_when_kept(tmp_path, capsy
 def model_for_cli():
     torch.manual_seed(0)
     return Pano3D(pano3d_preset("tiny")).eval()
+
+
+def test_stream_cameras_from_matches_move_every_frame_through_the_keyframes(model, tmp_path, monkeypatch):
+    # `cameras="matches"` in a stream: the keyframes' cameras solved (here: moved by G, as a stand-in
+    # for the solver), every frame file moved by its nearest keyframe's correction, the notes say so
+    G = rigid(3)
+    move = moved_by(G)
+
+    def solved(prediction):
+        out, _ = move(prediction)
+        return replace(out, notes=[*prediction.notes, "cameras from matches: (stand-in)"])
+
+    monkeypatch.setattr(stream_refine, "with_match_cameras", solved)
+    plain = predict_stream_to_folder(model, frames(), tmp_path / "plain", options(False))
+    matched_options = options(False)
+    matched_options = replace(matched_options, predict=replace(matched_options.predict, cameras="matches"))
+    matched = predict_stream_to_folder(model, frames(), tmp_path / "matched", matched_options)
+    names = plain.meta.frame_names
+    for a, b in zip(frame_files(tmp_path / "plain", names), frame_files(tmp_path / "matched", names)):
+        np.testing.assert_allclose(b.camera_pose, G @ a.camera_pose.astype(np.float64), atol=1e-4)
+        np.testing.assert_array_equal(b.semantic, a.semantic)
+    assert "cameras from matches: (stand-in)" in matched.meta.notes
+    assert any(n.startswith("cameras: the 12 streamed frames moved") for n in matched.meta.notes)
+    # kept cameras (the solver explains the matches no better): nothing moves
+    monkeypatch.setattr(stream_refine, "with_match_cameras", lambda p: replace(p, notes=[*p.notes, "kept"]))
+    kept = predict_stream_to_folder(model, frames(), tmp_path / "kept", matched_options)
+    for a, b in zip(frame_files(tmp_path / "plain", names), frame_files(tmp_path / "kept", names)):
+        np.testing.assert_array_equal(b.camera_pose, a.camera_pose)
+    assert "kept" in kept.meta.notes

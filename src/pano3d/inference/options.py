@@ -32,7 +32,8 @@ class PredictOptions:
     cameras: "pointmaps" (each view's global pointmap fitted to its local one, the paper),
       "matches" (solved from image matches on the per-view depth, `pano3d.inference.match_cameras`)
       or "auto" (what the model folder recommends, `Pano3DConfig.cameras`; else "pointmaps").
-      Not in `--stream`, which keeps the model's.
+      In `--stream`: the keyframes' cameras, every frame moved by its nearest keyframe's
+      correction (`pano3d.inference.stream_refine.match_stream`).
     refine: bundle-adjust the cameras on image matches and re-lift the dense result on them
       (`pano3d.refine`, docs/refine.md; after `cameras`); refine_options: how (None = `RefineOptions()`).
     """

@@ -1,5 +1,6 @@
 """`predict --stream --refine`: the keyframes' cameras refined at the end of the stream, every
-streamed frame moved by its nearest refined keyframe's correction. Memory stays flat.
+streamed frame moved by its nearest refined keyframe's correction. Memory stays flat. The same
+corrections carry a stream's cameras from matches (`match_stream`, before any refinement).
 
 1. `refine_frame_numbers`: the frames refined are the keyframes of the stream (their frame
    numbers; evenly spaced frames where the keyframes were given as images), at most `cap` of
@@ -28,6 +29,7 @@ import numpy as np
 
 from pano3d.errors import UserError
 from pano3d.export.stream_outputs import StreamFrame, StreamMeta, frame_path, frames_prediction
+from pano3d.inference.match_cameras import with_match_cameras
 from pano3d.refine import RefineOptions, RefineReport, refine_prediction
 from pano3d.refine.relift import relift
 
@@ -98,9 +100,12 @@ def depth_fit(model_depth: np.ndarray, refined_depth: np.ndarray) -> tuple[float
     return float(a), float(b)
 
 
-def keyframe_corrections(model, refined, numbers: list[int], report: RefineReport) -> KeyframeCorrections:
-    """Step 3 of the module doc from the keyframes' model and refined predictions."""
-    keep = [k for k, name in enumerate(model.frame_names) if name not in report.unregistered]
+def keyframe_corrections(
+    model, refined, numbers: list[int], unregistered: list[str]
+) -> KeyframeCorrections:
+    """Step 3 of the module doc from the keyframes' model and refined predictions (the frames named
+    in `unregistered` get no correction of their own)."""
+    keep = [k for k, name in enumerate(model.frame_names) if name not in unregistered]
     fits = np.array([depth_fit(model.depth[k], refined.depth[k]) for k in keep]).reshape(-1, 2)
     return KeyframeCorrections(
         numbers=np.array([numbers[k] for k in keep]),
@@ -145,22 +150,45 @@ def refine_stream_keyframes(
     cap: int = DEFAULT_CAP,
 ) -> tuple[RefineReport, KeyframeCorrections | None]:
     """Steps 1-3 (module doc): the report, and the corrections (None where the cameras are kept)."""
-    numbers = refine_frame_numbers(meta.keyframes, meta.num_frames, cap)
-    names = [meta.frame_names[i] for i in numbers]
-    keyframes = [StreamFrame.load(frame_path(folder, n)) for n in names]
-    for frame in keyframes:  # the cameras do not need the labels (instance counts come later)
-        frame.instance = np.zeros_like(frame.instance)
-    model = frames_prediction(keyframes, names, meta, queries)
-    del keyframes
+    numbers, model = keyframes_prediction(folder, meta, queries, cap)
     originals = None if crop else input_frames(source, numbers)
     try:
         refined, report = refine_prediction(model, options, originals)
     except UserError as exc:  # e.g. no overlap: the stream's work is kept, the console says why
-        report = RefineReport(status="kept", reason=str(exc).removeprefix("--refine: "), frames=len(names))
+        report = RefineReport(status="kept", reason=str(exc).removeprefix("--refine: "), frames=len(numbers))
         return report, None
     if not report.refined:
         return report, None
-    return report, keyframe_corrections(model, refined, numbers, report)
+    return report, keyframe_corrections(model, refined, numbers, report.unregistered)
+
+
+def keyframes_prediction(folder: Path, meta: StreamMeta, queries: dict, cap: int = DEFAULT_CAP):
+    """(frame numbers, `Prediction`) of the frames to correct (step 1), read back from the frame
+    files; their labels are left out (the cameras do not need them; instance counts come later)."""
+    numbers = refine_frame_numbers(meta.keyframes, meta.num_frames, cap)
+    names = [meta.frame_names[i] for i in numbers]
+    keyframes = [StreamFrame.load(frame_path(folder, n)) for n in names]
+    for frame in keyframes:
+        frame.instance = np.zeros_like(frame.instance)
+    return numbers, frames_prediction(keyframes, names, meta, queries)
+
+
+def match_stream(folder: Path, meta: StreamMeta, queries: dict, compress: bool) -> bool:
+    """`cameras="matches"` for a stream: the keyframes' cameras solved from matches
+    (`pano3d.inference.match_cameras`) and every frame file moved by its nearest keyframe's
+    correction, as `--refine` does (steps 1, 3 and 4); the outcome goes to meta's notes. Returns
+    whether the frames moved (False where the model's cameras are kept)."""
+    numbers, model = keyframes_prediction(folder, meta, queries)
+    solved = with_match_cameras(model)
+    meta.notes.append(solved.notes[-1])
+    if solved.camera_poses is model.camera_poses or np.array_equal(solved.camera_poses, model.camera_poses):
+        return False
+    apply_corrections(folder, meta, keyframe_corrections(model, solved, numbers, []), compress)
+    meta.notes.append(
+        f"cameras: the {meta.num_frames} streamed frames moved by their nearest keyframe's cameras "
+        "from matches"
+    )
+    return True
 
 
 def apply_corrections(

@@ -64,7 +64,7 @@ from pano3d.inference.options import StreamOptions, camera_source, postprocess_f
 from pano3d.inference.resize import fit_frame, resize_notes
 from pano3d.inference.runner import Runner
 from pano3d.inference.runners import runner_for
-from pano3d.inference.stream_refine import refine_stream
+from pano3d.inference.stream_refine import match_stream, refine_stream
 from pano3d.prediction import NPZ_NAME, Prediction
 from pano3d.refine import check_refinable
 from pano3d.utils.atomic import atomic_dir, check_replaceable_dir
@@ -240,11 +240,6 @@ def predict_stream_to_folder(
         notes += resize_notes(seen, size, predict.crop)
         notes += precision.notes + [f"precision {precision.name} on {runner.device}"]
         notes.append(runner.keyframe_note(num_keyframes, len(names)))
-        if camera_source(predict, runner) == "matches":
-            notes.append(
-                "cameras: the model's pointmaps (cameras from matches need the whole sequence, so --stream "
-                "keeps the model's; --refine corrects the keyframes)"
-            )
         if replaced:
             notes.append(replaced_note(replaced))
         if dropped:
@@ -267,6 +262,8 @@ def predict_stream_to_folder(
             instances=segmenter.instances(),
             rss_mb_after_chunk=trace,
         )
+        if camera_source(predict, runner) == "matches":  # the keyframes' cameras from matches, frames moved
+            match_stream(tmp, meta, state.query_arrays, options.compress_npz)
         if predict.refine:  # the keyframes' cameras refined, every frame file moved by them
             refine_stream(tmp, meta, state.query_arrays, frames, predict, options.compress_npz)
         for name in names:
