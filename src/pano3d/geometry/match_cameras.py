@@ -16,9 +16,14 @@ geometry, with no ground truth and no bundle adjustment:
    distance from the camera, refitted on its inliers;
 3. a maximum spanning tree over the pairs weighted by their inlier counts (a pair without overlap
    cannot be solved alone; its frames are tied through the frames between them), rooted at the
-   first frame, which keeps the model's pose: each frame's similarity composed along the tree.
+   first frame, which keeps the model's pose: each frame's similarity composed along the tree;
+4. Gauss-Seidel sweeps that move each frame to the inlier-weighted mean of what all its solved
+   pairs say (`average_over_pairs`), spreading the tree's drift over the other pairs.
 
 Frames in no tree with the first frame keep the model's cameras (`registered` says which did not).
+`match_agreement` scores any set of cameras by the share of the matches it explains, so that the
+caller can keep the model's own cameras where they are as good (`pano3d.inference.match_cameras`).
+Measured in docs/results.md ("Cameras from matches").
 """
 
 from __future__ import annotations
