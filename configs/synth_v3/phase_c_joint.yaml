@@ -1,11 +1,14 @@
-# Default-model recipe v3, phase C: the paper's joint training (G + S), on phase B's hybrid tokens.
-#   python training/export_phase.py runs/synth_v3_phase_b training/synth_v3/phase_b
+# Default-model recipe v3, phase C: the paper's joint training (G + S), on phase B2's geometry.
+#   python training/export_phase.py runs/synth_v3_phase_b2 training/synth_v3/phase_b2
 #   pano3d train configs/synth_v3/phase_c_joint.yaml               (--resume continues exactly)
 # Recipe v2's phase C (configs/synth_v2/phase_c_joint.yaml: two-phase memory training, 4 update views
-# of 8, the Hungarian set loss, the head's ImageNet branch) with what v3 changed in phase B: the
-# backbone carries the hybrid encoder tokens (taken from the phase-B folder), the pool is rendered by
-# the jump-free generator, and views sharing < 5 % with the reference leave the global term.
-# Start it only once phase B passes its camera gate (configs/synth_v3/phase_b_geometry.yaml).
+# of 8, the Hungarian set loss, the head's ImageNet branch) with what v3 changed: the backbone carries
+# the hybrid encoder tokens and the correspondence bias (both taken from the phase-B2 folder), the
+# pool is rendered by the jump-free generator, and views sharing < 5 % with the reference leave the
+# global term. Why B2 (session 13, docs/results.md "Phase B2"): its global head still outputs identity
+# rotations, but its per-view depth (local error 0.097 at step 2,000, v2 0.153) makes the cameras from
+# matches that the shipped folder uses much better (RRA@15 82.4 %, RTA@15 31.0 % against v2's 71.5 /
+# 15.0). Gate: the camera protocol with `--cameras matches` and the per-view AbsRel.
 run_dir: runs/synth_v3_phase_c
 steps: 2000
 seed: 2
@@ -18,7 +21,7 @@ task:
   options:
     stage: joint
     model: small
-    init_from: training/synth_v3/phase_b
+    init_from: training/synth_v3/phase_b2
     init_head: matching
     model_overrides:
       freeze_encoder: false
