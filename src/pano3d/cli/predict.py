@@ -215,8 +215,10 @@ def check_some_points_kept(prediction) -> None:
 
 
 def _console_note(note: str) -> bool:
-    """The notes a user must see on the console: resizing, cropping and dropped points."""
-    return any(word in note for word in ("resized", "crop", "stretched", "dropped", "disagreed", "refine:"))
+    """The notes a user must see on the console: resizing, cropping, dropped points, the refinement and
+    where the cameras came from (when not the model's pointmaps by default)."""
+    words = ("resized", "crop", "stretched", "dropped", "disagreed", "refine:", "cameras")
+    return any(word in note for word in words)
 
 
 def print_summary(prediction, out: Path, seconds: float) -> None:
