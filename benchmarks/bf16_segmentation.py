@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pano3d.inference.options import CAMERA_CHOICES
 from pano3d.utils.machine import machine_info
 
 
@@ -85,7 +86,7 @@ def main() -> None:
     parser.add_argument("--precision", choices=("bf16", "int8"), default="bf16")
     parser.add_argument(
         "--cameras",
-        choices=("auto", "pointmaps", "matches"),
+        choices=CAMERA_CHOICES,
         default="auto",
         help="the prediction's cameras (auto: the model folder's; pointmaps: the network's own, which "
         "isolates the precision's effect on the network's outputs from the camera solver's)",

@@ -111,7 +111,7 @@ def add_refine_arguments(parser: argparse.ArgumentParser) -> None:
     and eval --model."""
     parser.add_argument(
         "--cameras",
-        choices=("auto", "pointmaps", "matches"),
+        choices=("auto", "pointmaps", "matches"),  # = options.CAMERA_CHOICES (literal: a light CLI import)
         default="auto",
         help="where the cameras come from: the model's global pointmaps, image matches on its per-view "
         "depth (docs/architecture.md), or auto (the model folder's recommendation; shipped model: matches)",

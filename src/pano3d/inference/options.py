@@ -9,11 +9,13 @@ from typing import Literal
 
 from pano3d.errors import UserError
 from pano3d.inference.postprocess import PostprocessConfig
+from pano3d.model.config import CAMERA_SOURCES
 from pano3d.prediction import resolve_min_confidence
 from pano3d.refine import RefineOptions
 
 Precision = Literal["auto", "fp32", "bf16", "int8"]
 CameraChoice = Literal["auto", "pointmaps", "matches"]
+CAMERA_CHOICES = ("auto", *CAMERA_SOURCES)  # --cameras; "auto" = the model folder's
 
 
 @dataclass
@@ -60,8 +62,8 @@ class PredictOptions:
             raise UserError(f"--render-chunk must be >= 1, got {self.render_chunk}")
         if self.resolution is not None and not 16 <= self.resolution <= 4096:
             raise UserError(f"--resolution must be between 16 and 4096 pixels, got {self.resolution}")
-        if self.cameras not in ("auto", "pointmaps", "matches"):
-            raise UserError(f"--cameras must be auto, pointmaps or matches, got {self.cameras!r}")
+        if self.cameras not in CAMERA_CHOICES:
+            raise UserError(f"--cameras must be one of {', '.join(CAMERA_CHOICES)}, got {self.cameras!r}")
         if not 14 * 14 <= self.max_pixels <= 50_000_000:
             raise UserError(f"--max-pixels must be between 196 and 50,000,000, got {self.max_pixels}")
 
